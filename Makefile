@@ -1,0 +1,37 @@
+# The two commands of the README. Each one sets itself up on a fresh machine.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+RAW    ?= data/raw/sample
+OUT    ?= reports/sample
+
+.PHONY: run test bench sample clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+# Re-install whenever pyproject.toml changes.
+$(VENV)/.installed-run: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@ $(VENV)/.installed-run
+
+## make run: install, then process the bundled sample campaign into reports/
+run: $(VENV)/.installed-run
+	$(BIN)/fieldtest run $(RAW) --out $(OUT)
+
+## make test: install with the test extras, check the layer contracts, run the suite
+test: $(VENV)/.installed-test
+	$(BIN)/lint-imports
+	$(BIN)/python -m pytest
+
+## make bench: throughput of each stage on a simulated one-hour run
+bench: $(VENV)/.installed-test
+	$(BIN)/python bench/bench_pipeline.py
+
+clean:
+	rm -rf $(VENV) reports/*/

@@ -1,0 +1,1 @@
+"""Presentation: the ``fieldtest`` command line. One module per stage group."""

@@ -1,0 +1,75 @@
+"""What every command shares: error handling, --verbose, --json, outcome printing.
+
+This module imports only click and the standard library, so ``fieldtest --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+
+import click
+
+CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+
+verbose_option = click.option("--verbose", "-v", is_flag=True, help="Show tracebacks and more detail.")
+json_option = click.option("--json", "as_json", is_flag=True, help="Print the outcome as JSON.")
+out_option = click.option(
+    "--out", "-o", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
+    help="Output folder; each run writes OUT/<run_id>/.",
+)
+raw_argument = click.argument("raw", type=click.Path(exists=True, file_okay=False, path_type=Path))
+
+
+def handle_errors(func: Callable) -> Callable:
+    """Turn fieldtest errors into ``Error: ...`` and exit 1; tracebacks only with --verbose."""
+
+    @wraps(func)
+    def wrapper(*args, **kwargs):
+        from fieldtest.errors import FieldtestError
+
+        verbose = kwargs.get("verbose", False)
+        try:
+            return func(*args, **kwargs)
+        except FieldtestError as exc:
+            if verbose:
+                traceback.print_exc()
+            raise click.ClickException(str(exc)) from exc
+        except (OSError, MemoryError) as exc:
+            if verbose:
+                traceback.print_exc()
+            raise click.ClickException(f"{type(exc).__name__}: {exc}") from exc
+
+    return wrapper
+
+
+def echo_outcomes(outcomes, *, as_json: bool, verbose: bool, out: Path | None = None) -> None:
+    """Print one line per run (or JSON) and exit 0 when every run is ok, else 1."""
+    if as_json:
+        click.echo(json.dumps([_outcome_dict(o) for o in outcomes], indent=2))
+    else:
+        for o in outcomes:
+            if o.ok:
+                note = f"  {len(o.warnings)} warning(s)" if o.warnings else ""
+                click.echo(f"{o.run_id:<16} ok      {o.seconds:6.2f} s{note}")
+            else:
+                first = o.errors[0] if o.errors else {"stage": "?", "message": "failed"}
+                click.echo(f"{o.run_id:<16} FAILED  {first['stage']}: {first['message']}")
+            if verbose:
+                for w in o.warnings:
+                    click.echo(f"{'':<16} warning: {w}")
+                if o.traceback:
+                    click.echo(o.traceback, err=True)
+        n_bad = sum(not o.ok for o in outcomes)
+        where = f"; results in {out}" if out else ""
+        click.echo(f"{len(outcomes)} run(s): {len(outcomes) - n_bad} ok, {n_bad} failed{where}")
+    sys.exit(0 if all(o.ok for o in outcomes) else 1)
+
+
+def _outcome_dict(o) -> dict:
+    return {"run_id": o.run_id, "run_dir": o.run_dir, "status": o.status, "errors": o.errors,
+            "warnings": o.warnings, "seconds": round(o.seconds, 3)}

@@ -1,0 +1,1 @@
+"""Pure computation: arrays in, arrays and numbers out. No files, no CLI, no templates."""

@@ -1,0 +1,73 @@
+"""results.json, exactly as DATA_CONTRACT.md §2 lays it out."""
+
+from __future__ import annotations
+
+from importlib import metadata
+from typing import Any
+
+from fieldtest import __version__
+
+SCHEMA = "fieldtest.results/1"
+
+#: Keys of results.json that stages fill, in the order the contract lists them.
+STAGE_KEYS = ("sync", "spectra", "fits", "analytic", "peaks", "safety")
+_EMPTY: dict[str, Any] = {"sync": None, "spectra": {}, "fits": {}, "analytic": None, "peaks": [], "safety": None}
+
+_LIBRARIES = ("numpy", "scipy", "polars", "pyarrow", "statsmodels", "pint", "pydantic", "nptdms", "asammdf")
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries whose numbers end up in the results."""
+    out = {}
+    for name in _LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def build_results(
+    run_id: str,
+    *,
+    errors: list[dict[str, str]],
+    summaries: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """Compose results.json from the stage summaries found in the run's store.
+
+    Parameters
+    ----------
+    run_id
+        The run's id.
+    errors
+        ``{"stage": ..., "message": ...}`` for each failure; any error makes the run failed.
+    summaries
+        Stage name → the summary that stage wrote (its results, warnings, inputs, params).
+    """
+    results: dict[str, Any] = {
+        "schema": SCHEMA,
+        "run_id": run_id,
+        "status": "failed" if errors else "ok",
+        "errors": list(errors),
+        "warnings": [],
+        **{k: (v.copy() if isinstance(v, dict | list) else v) for k, v in _EMPTY.items()},
+    }
+    inputs: dict[str, str] = {}
+    params: dict[str, Any] = {}
+    stages: dict[str, int] = {}
+    for name, summary in summaries.items():
+        results["warnings"].extend(summary.get("warnings", []))
+        for key in STAGE_KEYS:
+            if key in summary.get("results", {}):
+                results[key] = summary["results"][key]
+        inputs.update(summary.get("inputs", {}))
+        params[name] = summary.get("params", {})
+        stages[name] = summary.get("version")
+    results["provenance"] = {
+        "fieldtest_version": __version__,
+        "inputs": inputs,
+        "params": params,
+        "stages": stages,
+        "libraries": library_versions(),
+    }
+    return results

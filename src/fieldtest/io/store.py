@@ -1,0 +1,199 @@
+"""The stage store: every artefact a stage writes under ``OUT/<run_id>/``.
+
+Every file is written atomically: to a temporary file in the same folder, flushed and
+fsynced, then moved over the target with :func:`os.replace`. An interrupted write leaves
+either the old file or nothing, never a half-written file that looks complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from fieldtest.errors import StageError
+
+META_KEY = b"fieldtest"
+
+
+def _file_mode() -> int:
+    # mkstemp makes 0600 files; outputs get the usual 0666 & ~umask instead.
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_MODE = _file_mode()
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path``; once the block succeeds it is fsynced and replaces it.
+
+    For libraries that insist on writing to a path name (asammdf). On any error the
+    temporary file is removed and ``path`` is left as it was.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        with tmp.open("rb+") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp, _MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path) -> Iterator[BinaryIO]:
+    """A binary file object whose contents replace ``path`` once the block succeeds."""
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        yield fh
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_file(path) as fh:
+        fh.write(data)
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "isoformat"):
+        return obj.isoformat()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN: a value that could not be computed is null."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def dumps_json(obj: Any) -> str:
+    """Deterministic, human-readable JSON with NaN mapped to null."""
+    return json.dumps(_finite(obj), indent=2, sort_keys=False, default=_default, allow_nan=False) + "\n"
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically."""
+    write_bytes(path, dumps_json(obj).encode("utf-8"))
+
+
+def read_json(path: Path) -> Any:
+    """Read a JSON artefact."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise StageError("artefact is missing; run the stage that writes it first", file=str(path)) from exc
+    except json.JSONDecodeError as exc:
+        raise StageError(f"artefact is not valid JSON: {exc}", file=str(path)) from exc
+
+
+def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
+    """Write equal-length arrays as a Parquet table with ``meta`` as JSON in its metadata."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({name: np.asarray(values) for name, values in columns.items()})
+    table = table.replace_schema_metadata({META_KEY: dumps_json(meta).encode("utf-8")})
+    with atomic_file(path) as fh:
+        pq.write_table(table, fh, compression="zstd")
+
+
+def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a Parquet artefact: its columns as arrays and its fieldtest metadata."""
+    import pyarrow.parquet as pq
+
+    if not path.is_file():
+        raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
+    table = pq.read_table(path, columns=columns)
+    raw = (table.schema.metadata or {}).get(META_KEY, b"{}")
+    arrays = {name: table.column(name).to_numpy() for name in table.column_names}
+    return arrays, json.loads(raw)
+
+
+def read_table_meta(path: Path) -> dict[str, Any]:
+    """The fieldtest metadata of a Parquet artefact, without reading its data."""
+    import pyarrow.parquet as pq
+
+    raw = (pq.read_schema(path).metadata or {}).get(META_KEY, b"{}")
+    return json.loads(raw)
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """``sha256:<hex>`` of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(chunk), b""):
+            digest.update(block)
+    return f"sha256:{digest.hexdigest()}"
+
+
+class RunStore:
+    """Paths of one run's artefacts: ``OUT/<run_id>/<stage>/<name>``."""
+
+    def __init__(self, out: Path, run_id: str) -> None:
+        self.root = out / run_id
+        self.run_id = run_id
+
+    def path(self, stage: str, name: str) -> Path:
+        return self.root / stage / name
+
+    @property
+    def results_path(self) -> Path:
+        return self.root / "results.json"
+
+    def summary_path(self, stage: str) -> Path:
+        return self.path(stage, "summary.json")
+
+    def has_summary(self, stage: str) -> bool:
+        return self.summary_path(stage).is_file()
+
+    def write_summary(self, stage: str, summary: Mapping[str, Any]) -> None:
+        write_json(self.summary_path(stage), summary)
+
+    def read_summary(self, stage: str) -> dict[str, Any]:
+        return read_json(self.summary_path(stage))
+
+    def clear_stage(self, stage: str) -> None:
+        """Remove a stage's summary first, so a half-rewritten stage never counts as done."""
+        with contextlib.suppress(FileNotFoundError):
+            self.summary_path(stage).unlink()
+
+
+__all__ = [
+    "RunStore",
+    "atomic_file",
+    "atomic_path",
+    "dumps_json",
+    "read_json",
+    "read_table",
+    "read_table_meta",
+    "sha256_file",
+    "write_bytes",
+    "write_json",
+    "write_table",
+]

@@ -1,0 +1,1 @@
+"""Reports: HTML and PDF from stored stage outputs."""

@@ -1,0 +1,1 @@
+"""Orchestration: which stages run, for which runs, and what happens when one fails."""

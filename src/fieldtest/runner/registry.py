@@ -1,0 +1,14 @@
+"""The pipeline: every stage, in the order it runs."""
+
+from __future__ import annotations
+
+from fieldtest.stages import ingest
+from fieldtest.stages.base import Stage
+
+STAGES: tuple[Stage, ...] = (ingest.STAGE,)
+STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def stage(name: str) -> Stage:
+    """The stage called ``name``."""
+    return STAGES[STAGE_NAMES.index(name)]

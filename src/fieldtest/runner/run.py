@@ -1,0 +1,145 @@
+"""Run stages for one run and for a whole campaign. One bad run never stops the others."""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.io.results import build_results
+from fieldtest.io.runconfig import find_run_dirs, load_run_config, run_id_of
+from fieldtest.io.store import RunStore, write_json
+from fieldtest.runner.registry import STAGES
+from fieldtest.stages.base import RunContext
+from fieldtest.stages.params import Params
+
+
+@dataclass
+class RunOutcome:
+    """What happened to one run."""
+
+    run_id: str
+    run_dir: str
+    status: str
+    errors: list[dict[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    traceback: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def _failure(stage: str, exc: BaseException) -> dict[str, str]:
+    if isinstance(exc, FieldtestError):
+        return {"stage": stage, "message": str(exc)}
+    return {"stage": stage, "message": f"internal error ({type(exc).__name__}): {exc}"}
+
+
+def process_run(
+    run_dir: Path,
+    out: Path,
+    *,
+    stages: tuple[str, ...] | None = None,
+    params: Params | None = None,
+    vehicles_dirs: tuple[Path, ...] = (),
+) -> RunOutcome:
+    """Run ``stages`` (default: all) for the run folder ``run_dir`` and write its results.json.
+
+    Never raises for a problem with the run: the problem goes into results.json as an error
+    and the run's status is ``failed``.
+    """
+    params = params or Params()
+    wanted = stages or tuple(s.name for s in STAGES)
+    t0 = time.perf_counter()
+    try:
+        config = load_run_config(run_dir)
+    except FieldtestError as exc:
+        store = RunStore(out, run_dir.name)
+        errors = [_failure("config", exc)]
+        write_json(store.results_path, build_results(store.run_id, errors=errors, summaries={}))
+        return RunOutcome(store.run_id, str(run_dir), "failed", errors, seconds=time.perf_counter() - t0)
+
+    store = RunStore(out, run_id_of(run_dir, config))
+    ctx = RunContext(run_dir=run_dir, config=config, store=store, vehicles_dirs=vehicles_dirs)
+    errors: list[dict[str, str]] = []
+    tb = None
+    for i, stage in enumerate(STAGES):
+        if stage.name not in wanted:
+            continue
+        store.clear_stage(stage.name)
+        section = getattr(params, stage.name, None)
+        try:
+            output = stage.func(ctx, section)
+        except Exception as exc:  # one bad run must never stop a batch
+            errors.append(_failure(stage.name, exc))
+            tb = traceback.format_exc()
+            for later in STAGES[i + 1 :]:
+                store.clear_stage(later.name)  # never leave results of older inputs behind
+            break
+        store.write_summary(stage.name, {
+            "stage": stage.name,
+            "version": stage.version,
+            "params": section.model_dump() if section is not None else {},
+            "results": output.results,
+            "warnings": output.warnings,
+            "inputs": output.inputs,
+        })
+    summaries = {s.name: store.read_summary(s.name) for s in STAGES if store.has_summary(s.name)}
+    results = build_results(store.run_id, errors=errors, summaries=summaries)
+    write_json(store.results_path, results)
+    return RunOutcome(
+        run_id=store.run_id,
+        run_dir=str(run_dir),
+        status=results["status"],
+        errors=errors,
+        warnings=results["warnings"],
+        seconds=time.perf_counter() - t0,
+        traceback=tb,
+    )
+
+
+def campaign_runs(raw: Path) -> list[Path]:
+    """The run folders under ``raw``; a usage error when there are none."""
+    if not raw.is_dir():
+        raise ConfigError("is not a folder", file=str(raw))
+    runs = find_run_dirs(raw)
+    if not runs:
+        raise ConfigError("holds no run folder (no run.toml was found at or below it)", file=str(raw))
+    return runs
+
+
+def check_out_dir(raw: Path, out: Path) -> None:
+    """Outputs are never written inside the raw folder."""
+    if out.resolve().is_relative_to(raw.resolve()):
+        raise ConfigError(f"--out {out} lies inside the raw folder {raw}; raw data is read-only. Choose another --out.")
+
+
+def _run_id_or_folder(run_dir: Path) -> str:
+    try:
+        return run_id_of(run_dir, load_run_config(run_dir))
+    except FieldtestError:
+        return run_dir.name
+
+
+def process_campaign(raw: Path, out: Path, **kwargs) -> list[RunOutcome]:
+    """:func:`process_run` for every run folder under ``raw``, in order.
+
+    Two run folders with the same run id would overwrite each other's outputs: the second
+    is failed without being processed, and nothing of it is written.
+    """
+    check_out_dir(raw, out)
+    outcomes = []
+    seen: dict[str, Path] = {}
+    for run_dir in campaign_runs(raw):
+        run_id = _run_id_or_folder(run_dir)
+        if run_id in seen:
+            message = f"run_id {run_id!r} is already used by {seen[run_id]}; give each run its own run_id"
+            outcomes.append(RunOutcome(run_id, str(run_dir), "failed", [{"stage": "config", "message": message}]))
+            continue
+        seen[run_id] = run_dir
+        outcomes.append(process_run(run_dir, out, **kwargs))
+    return outcomes

@@ -1,0 +1,1 @@
+"""The crosswind–vehicle simulator: wind, loads and half-vehicle dynamics (pure)."""

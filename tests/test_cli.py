@@ -1,0 +1,103 @@
+"""The command line: exit codes, messages, --json, and raw data left untouched."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+from synth import write_simple_run
+
+from fieldtest.cli.main import cli
+
+
+@pytest.fixture
+def campaign(tmp_path):
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "R01", "csv", duration_s=3.0)
+    write_simple_run(raw / "R02", "parquet", duration_s=3.0)
+    (raw / "R02" / "posture.parquet").write_bytes(b"PAR1 this is not parquet PAR1")
+    return raw
+
+
+def test_one_broken_run_does_not_stop_the_good_one(campaign, tmp_path, hashes):
+    before = hashes(campaign)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["run", str(campaign), "--out", str(out)])
+    assert result.exit_code == 1, result.output
+    good = json.loads((out / "R01" / "results.json").read_text())
+    bad = json.loads((out / "R02" / "results.json").read_text())
+    assert good["status"] == "ok" and good["errors"] == []
+    assert bad["status"] == "failed"
+    assert bad["errors"][0]["stage"] == "ingest"
+    assert "posture.parquet" in bad["errors"][0]["message"]
+    assert "is not a readable Parquet file" in bad["errors"][0]["message"]
+    assert "R02" in result.output and "FAILED" in result.output
+    assert "Traceback" not in result.output
+    assert hashes(campaign) == before
+
+
+def test_all_good_exits_0_and_results_follow_the_contract(tmp_path, hashes):
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "R01", "tdms", duration_s=3.0)
+    before = hashes(raw)
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(tmp_path / "out"), "--json"])
+    assert result.exit_code == 0, result.output
+    outcome = json.loads(result.output)
+    assert [o["status"] for o in outcome] == ["ok"]
+    results = json.loads((tmp_path / "out" / "R01" / "results.json").read_text())
+    assert results["schema"] == "fieldtest.results/1"
+    assert list(results)[:5] == ["schema", "run_id", "status", "errors", "warnings"]
+    for key in ("sync", "spectra", "fits", "analytic", "peaks", "safety", "provenance"):
+        assert key in results
+    prov = results["provenance"]
+    assert prov["fieldtest_version"] == "0.1.0"
+    assert set(prov["inputs"]) == {"wheelset.tdms", "posture.tdms"}
+    assert all(v.startswith("sha256:") and len(v) == 71 for v in prov["inputs"].values())
+    assert hashes(raw) == before
+
+
+def test_single_run_folder_and_ingest_alone(tmp_path):
+    run = write_simple_run(tmp_path / "raw" / "R07", "csv", duration_s=2.0)
+    result = CliRunner().invoke(cli, ["ingest", str(run), "-o", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "out" / "R07" / "ingest" / "posture.parquet").is_file()
+
+
+def test_usage_errors_exit_2(tmp_path):
+    runner = CliRunner()
+    assert runner.invoke(cli, ["run", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]).exit_code == 2
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(cli, ["run", str(empty), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert "holds no run folder" in result.output
+
+
+def test_out_inside_raw_is_refused(tmp_path, hashes):
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "R01", "csv", duration_s=2.0)
+    before = hashes(raw)
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(raw / "out")])
+    assert result.exit_code == 2
+    assert "lies inside the raw folder" in result.output
+    assert hashes(raw) == before
+
+
+def test_help_has_an_example_and_version():
+    runner = CliRunner()
+    for command in ([], ["run"], ["ingest"]):
+        result = runner.invoke(cli, [*command, "-h"])
+        assert result.exit_code == 0
+        assert "Example" in result.output
+    result = runner.invoke(cli, ["--version"])
+    assert result.exit_code == 0 and "0.1.0" in result.output
+
+
+def test_duplicate_run_ids_do_not_overwrite(tmp_path):
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "A" / "R01", "csv", duration_s=2.0)
+    write_simple_run(raw / "B" / "R01", "csv", duration_s=2.0)
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1
+    assert "run_id 'R01' is already used by" in result.output

@@ -1,0 +1,65 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from synth import write_simple_run
+
+from fieldtest.core.timebase import check_time
+from fieldtest.errors import IngestError
+from fieldtest.io.store import atomic_file, read_table, write_json, write_table
+from fieldtest.runner.run import process_run
+
+
+def test_interrupted_write_keeps_the_old_file(tmp_path):
+    target = tmp_path / "x.json"
+    write_json(target, {"v": 1})
+    with pytest.raises(RuntimeError, match="boom"), atomic_file(target) as fh:
+        fh.write(b'{"v": 2, "half')
+        raise RuntimeError("boom")
+    assert json.loads(target.read_text()) == {"v": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_parquet_artefact_keeps_units_and_provenance(tmp_path):
+    write_table(tmp_path / "t.parquet", {"time_s": np.arange(3.0), "roll_deg": np.ones(3)},
+                {"units": {"roll_deg": "deg"}, "provenance": {"input_sha256": "sha256:ab"}})
+    arrays, meta = read_table(tmp_path / "t.parquet")
+    assert meta["units"]["roll_deg"] == "deg" and meta["provenance"]["input_sha256"] == "sha256:ab"
+    np.testing.assert_array_equal(arrays["roll_deg"], 1.0)
+
+
+def test_nan_is_written_as_null(tmp_path):
+    write_json(tmp_path / "r.json", {"x": float("nan"), "y": [1.0, float("inf")]})
+    assert json.loads((tmp_path / "r.json").read_text()) == {"x": None, "y": [1.0, None]}
+
+
+def test_rate_and_gaps_are_measured():
+    rate = 259.3
+    t = np.arange(2000) / rate
+    t = np.delete(t, np.r_[500:520, 1500:1503])  # tracking lost twice
+    tb = check_time(t)
+    assert tb.rate_hz == pytest.approx(rate, rel=1e-9)
+    assert tb.rate_deviation == pytest.approx(rate / 260 - 1)
+    assert [g.missing_samples for g in tb.gaps] == [20, 3]
+    assert tb.gaps[0].start_s == pytest.approx(499 / rate)
+
+
+@pytest.mark.parametrize("t, match", [
+    ([0.0], "at least 2"),
+    ([0.0, np.nan, 1.0], "not a finite number at data row 2"),
+    ([0.0, 1.0, 1.0, 2.0], "it repeats at data row 3"),
+])
+def test_bad_time_columns(t, match):
+    with pytest.raises(IngestError, match=match):
+        check_time(np.array(t))
+
+
+def test_ingest_records_quality_and_warns(tmp_path):
+    run = write_simple_run(tmp_path / "raw" / "R01", "csv", duration_s=4.0, rate_hz=250.0)
+    outcome = process_run(run, tmp_path / "out")
+    assert outcome.ok
+    summary = json.loads((tmp_path / "out" / "R01" / "ingest" / "summary.json").read_text())
+    assert summary["results"]["quality"]["posture"]["timebase"]["rate_hz"] == pytest.approx(250.0)
+    assert any("measured sample rate 250.00 Hz is -3.8% off the nominal 260 Hz" in w for w in outcome.warnings)
