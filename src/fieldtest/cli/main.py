@@ -83,3 +83,7 @@ _stage_command("ingest", "Read raw sources, check their time bases, convert unit
 def main() -> None:
     """Console-script entry point."""
     cli(prog_name="fieldtest")
+
+
+# Command groups in their own modules register themselves on import.
+from fieldtest.cli import sim as _sim  # noqa: E402,F401

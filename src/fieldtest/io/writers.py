@@ -72,10 +72,13 @@ def write_run(
     run_id: str | None = None,
     train_speed_kmh: float | None = None,
     description: str = "",
+    binary_dtype: str = "float64",
 ) -> Path:
     """Write a run folder: ``run.toml`` plus one file per source in format ``fmt``.
 
-    Returns the folder. Raises ``ValueError`` for an unknown format.
+    ``binary_dtype`` is the sample type of data channels in parquet, tdms and mdf4 files
+    (``float32`` is what most DAQ systems log); time is always float64. Returns the folder.
+    Raises ``ValueError`` for an unknown format.
     """
     if fmt not in FORMATS:
         raise ValueError(f"format {fmt!r} is not one of {FORMATS}")
@@ -94,14 +97,16 @@ def write_run(
         doc["description"] = description
     doc["sources"] = {}
     for name, data in sources.items():
-        doc["sources"][name] = _write_source(folder, name, data, fmt)
+        doc["sources"][name] = _write_source(folder, name, data, fmt, np.dtype(binary_dtype))
     write_bytes(folder / "run.toml", tomli_w.dumps(doc).encode("utf-8"))
     return folder
 
 
-def _write_source(folder: Path, name: str, data: SourceData, fmt: str) -> dict:
+def _write_source(folder: Path, name: str, data: SourceData, fmt: str, dtype: np.dtype) -> dict:
     file = f"{name}.{_EXT[fmt]}"
     raw = {data.channel(s)[0]: _to_raw(s, v, data.channel(s)[1]) for s, v in data.signals.items()}
+    if fmt not in ("csv", "csv-eu"):
+        raw = {k: v.astype(dtype) for k, v in raw.items()}
     spec: dict = {"format": "csv" if fmt == "csv-eu" else fmt, "file": file}
     time_name = "time_s"
     uniform = _is_uniform(data.time_s)
@@ -156,7 +161,7 @@ def _write_tdms(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], *, u
                  "wf_samples": int(time_s.size)}
         if start is not None:
             props["wf_start_time"] = np.datetime64(start, "us")
-    channels = [ChannelObject("log", name, np.asarray(v, dtype=np.float64), properties=props) for name, v in raw.items()]
+    channels = [ChannelObject("log", name, np.asarray(v), properties=props) for name, v in raw.items()]
     if not uniform:
         channels.insert(0, ChannelObject("log", "time_s", np.asarray(time_s, dtype=np.float64)))
     with atomic_file(path) as fh:
@@ -167,12 +172,22 @@ def _write_tdms(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], *, u
 def _write_mdf4(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], units: dict[str, str],
                 *, start: dt.datetime | None) -> None:
     from asammdf import MDF, Signal
+    from asammdf.blocks.v4_blocks import FileHistory
 
+    from fieldtest import __version__
+
+    stamp = (start or dt.datetime(1980, 1, 1)).replace(tzinfo=dt.UTC)
     mdf = MDF(version="4.10")
-    if start is not None:
-        mdf.header.start_time = start.replace(tzinfo=dt.UTC)
-    mdf.append([Signal(np.asarray(v, dtype=np.float64), np.asarray(time_s, dtype=np.float64), name=n, unit=units[n])
+    mdf.header.start_time = stamp
+    # Our own file-history block, stamped with the start time rather than the wall clock,
+    # so that the same inputs give the same bytes.
+    history = FileHistory()
+    history.abs_time = int(stamp.timestamp()) * 10**9  # asammdf 8.8 ignores the abs_time keyword
+    history.comment = (f"<FHcomment><TX>created</TX><tool_id>fieldtest</tool_id>"
+                       f"<tool_vendor>fieldtest</tool_vendor><tool_version>{__version__}</tool_version></FHcomment>")
+    mdf.file_history.append(history)
+    mdf.append([Signal(np.asarray(v), np.asarray(time_s, dtype=np.float64), name=n, unit=units[n])
                 for n, v in raw.items()], comment="fieldtest")
     with atomic_path(path) as tmp:
-        mdf.save(tmp, overwrite=True)
+        mdf.save(tmp, overwrite=True, add_history_block=False)
     mdf.close()

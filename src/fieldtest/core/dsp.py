@@ -1,0 +1,180 @@
+"""Signal processing: zero-phase filters, spectra, dominant frequencies.
+
+Pure functions on arrays. The sampling rate is always passed explicitly, keyword-only, and a
+cut-off at or above Nyquist is an error, never silently changed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import fft as sp_fft
+from scipy import signal as sp_signal
+
+from fieldtest.errors import SignalError
+
+
+def _check_cutoff(cutoff_hz: float, sfreq_hz: float, name: str = "cutoff_hz") -> None:
+    nyquist = sfreq_hz / 2.0
+    if not (cutoff_hz > 0):
+        raise SignalError(f"{name} ({cutoff_hz:g}) must be positive")
+    if cutoff_hz >= nyquist:
+        raise SignalError(f"{name} ({cutoff_hz:g}) must be less than the Nyquist frequency {nyquist:g}")
+
+
+def butter_lowpass_sos(*, sfreq_hz: float, cutoff_hz: float, order: int = 4) -> np.ndarray:
+    """Second-order sections of a Butterworth low-pass.
+
+    Raises
+    ------
+    SignalError
+        When ``cutoff_hz`` is not positive or not below Nyquist, or ``order`` < 1.
+    """
+    _check_cutoff(cutoff_hz, sfreq_hz)
+    if order < 1:
+        raise SignalError(f"order ({order}) must be at least 1")
+    return sp_signal.butter(order, cutoff_hz, btype="low", fs=sfreq_hz, output="sos")
+
+
+def lowpass(x: np.ndarray, *, sfreq_hz: float, cutoff_hz: float, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth low-pass (``sosfiltfilt``): the magnitude response is squared.
+
+    Parameters
+    ----------
+    x
+        Samples, uniformly spaced, without NaN. Filtered along the last axis.
+    sfreq_hz
+        Sampling rate.
+    cutoff_hz
+        -3 dB frequency of the single pass; after the forward-backward pass the gain there is -6 dB.
+    order
+        Butterworth order of the single pass.
+
+    Returns
+    -------
+    numpy.ndarray
+        A new array; ``x`` is not changed.
+
+    Raises
+    ------
+    SignalError
+        Cut-off out of range, or too few samples for the filter's padding.
+    """
+    sos = butter_lowpass_sos(sfreq_hz=sfreq_hz, cutoff_hz=cutoff_hz, order=order)
+    x = np.asarray(x, dtype=float)
+    padlen = 3 * (2 * len(sos) + 1)
+    if x.shape[-1] <= padlen:
+        raise SignalError(f"the signal has {x.shape[-1]} samples; a low-pass of order {order} needs more than {padlen}")
+    return sp_signal.sosfiltfilt(sos, x, axis=-1)
+
+
+def detrend(x: np.ndarray) -> np.ndarray:
+    """Remove the mean and the linear trend (a new array)."""
+    return sp_signal.detrend(np.asarray(x, dtype=float), type="linear")
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """A single-sided amplitude spectrum: ``amplitude`` in the signal's unit, per frequency bin."""
+
+    freq_hz: np.ndarray
+    amplitude: np.ndarray
+
+    @property
+    def resolution_hz(self) -> float:
+        return float(self.freq_hz[1] - self.freq_hz[0])
+
+
+def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") -> Spectrum:
+    """Single-sided FFT amplitude spectrum after removing mean and linear trend.
+
+    The window's coherent gain is divided out, so a sine of amplitude A peaks at about A.
+    The FFT length is ``scipy.fft.next_fast_len`` of the record, so the resolution is
+    ``sfreq_hz / nfft``.
+    """
+    x = detrend(x)
+    n = x.size
+    if n < 8:
+        raise SignalError(f"the signal has {n} samples; a spectrum needs at least 8")
+    w = sp_signal.get_window(window, n, fftbins=False) if window else np.ones(n)
+    nfft = sp_fft.next_fast_len(n, real=True)
+    spec = np.abs(sp_fft.rfft(x * w, n=nfft)) * 2.0 / w.sum()
+    spec[0] /= 2.0
+    return Spectrum(sp_fft.rfftfreq(nfft, d=1.0 / sfreq_hz), spec)
+
+
+def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spectrum:
+    """Welch power spectral density (unit²/Hz) for long records, Hann segments with 50 % overlap."""
+    x = detrend(x)
+    nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
+    nfft = sp_fft.next_fast_len(nperseg, real=True)
+    f, p = sp_signal.welch(x, fs=sfreq_hz, nperseg=nperseg, nfft=nfft, detrend="linear")
+    return Spectrum(f, p)
+
+
+@dataclass(frozen=True)
+class Peak:
+    freq_hz: float
+    amplitude: float
+
+
+@dataclass(frozen=True)
+class DominantFrequency:
+    """The strongest spectral peak in a band, refined between bins, and the next ones."""
+
+    dominant_hz: float
+    amplitude: float
+    resolution_hz: float
+    band_hz: tuple[float, float]
+    next_peaks: list[Peak] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "dominant_hz": self.dominant_hz,
+            "amplitude": self.amplitude,
+            "resolution_hz": self.resolution_hz,
+            "band_hz": list(self.band_hz),
+            "next_peaks": [{"freq_hz": p.freq_hz, "amplitude": p.amplitude} for p in self.next_peaks],
+        }
+
+
+def _refine(spec: np.ndarray, k: int) -> tuple[float, float]:
+    """Offset in bins and amplitude of a peak, by a parabola through the log-amplitudes."""
+    if k <= 0 or k >= spec.size - 1:
+        return 0.0, float(spec[k])
+    a, b, c = np.log(np.maximum(spec[k - 1 : k + 2], np.finfo(float).tiny))
+    denom = a - 2 * b + c
+    if denom >= 0:
+        return 0.0, float(spec[k])
+    delta = 0.5 * (a - c) / denom
+    return float(delta), float(np.exp(b - 0.25 * (a - c) * delta))
+
+
+def dominant_frequency(spectrum: Spectrum, *, band_hz: tuple[float, float] = (0.2, 5.0),
+                       n_next: int = 3) -> DominantFrequency | None:
+    """The largest local maximum of ``spectrum`` inside ``band_hz``, refined by interpolation.
+
+    Returns ``None`` when the band holds no local maximum (for example a flat-lined channel).
+
+    Raises
+    ------
+    SignalError
+        When the band is empty or reversed.
+    """
+    lo, hi = band_hz
+    if not (0 <= lo < hi):
+        raise SignalError(f"band_hz ({lo:g}, {hi:g}) must satisfy 0 <= low < high")
+    f, a = spectrum.freq_hz, spectrum.amplitude
+    peaks, _ = sp_signal.find_peaks(a)
+    peaks = peaks[(f[peaks] >= lo) & (f[peaks] <= hi)]
+    if peaks.size == 0 or not np.any(a[peaks] > 0):
+        return None
+    order = peaks[np.argsort(a[peaks])[::-1]]
+    df = spectrum.resolution_hz
+    refined = []
+    for k in order[: n_next + 1]:
+        delta, amp = _refine(a, int(k))
+        refined.append(Peak(float(f[k] + delta * df), amp))
+    best = refined[0]
+    return DominantFrequency(best.freq_hz, best.amplitude, df, (float(lo), float(hi)), refined[1:])
