@@ -91,7 +91,7 @@ def test_truncated_mid_line(run, tmp_path):
     data = path.read_bytes()
     cut = data.rfind(b",", 0, len(data) - 200)  # end the file just after a delimiter
     path.write_bytes(data[: cut + 1])
-    with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column 'lateral_mm': has no value at "
+    with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column '(roll_deg|lateral_mm)': has no value at "
                                           r"data row \d+: the file ends in the middle of a line"):
         _ingest(run, tmp_path)
 

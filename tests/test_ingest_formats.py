@@ -35,8 +35,9 @@ def test_format_matches_csv(tmp_path, fmt, reference):
     for source, columns in reference.items():
         assert set(got[source]) == set(columns)
         for name, values in columns.items():
-            # CSV holds 9 significant digits; the binary formats hold full float64
-            np.testing.assert_allclose(got[source][name], values, rtol=1e-8, atol=1e-12, err_msg=f"{source}.{name}")
+            # CSV holds 9 decimals of the logged unit (kN, deg, mm); the binary formats full float64
+            atol = {"P_left_N": 1e-6, "P_right_N": 1e-6, "lateral_m": 1e-12}.get(name, 1e-9)
+            np.testing.assert_allclose(got[source][name], values, rtol=0, atol=atol, err_msg=f"{source}.{name}")
 
 
 def test_units_are_converted_to_si(reference):

@@ -147,7 +147,9 @@ def test_clock_model_in_truth():
     # posture sample k sits at t_w = offset + (1 + drift) k / fs on the wheelset clock
     t_p = run.posture_time_s
     assert t_p[0] == 0.0 and np.allclose(np.diff(t_p), 1 / FS)
-    assert run.truth["sync"] == {"offset_s": 2.5, "drift_ppm": 80.0, "start_error_s": 1.2}
+    assert {k: run.truth["sync"][k] for k in ("offset_s", "drift_ppm", "start_error_s")} == {
+        "offset_s": 2.5, "drift_ppm": 80.0, "start_error_s": 1.2}
+    assert -0.5 < run.truth["sync"]["physical_lag_s"]["roll_deg"] < 0  # the wheel forces lead the car-body
     assert 2.5 + (1 + 80e-6) * t_p[-1] <= run.wheelset_time_s[-1]
 
 

@@ -78,6 +78,9 @@ def _stage_command(name: str, summary: str) -> None:
 
 
 _stage_command("ingest", "Read raw sources, check their time bases, convert units and write Parquet.")
+_stage_command("sync", "Align the posture clock to the wheelset clock, despike, resample to one grid, compute indices.")
+_stage_command("filter", "Zero-phase low-pass: 2 Hz for D, indices and posture, 1 Hz for accelerations.")
+_stage_command("spectrum", "Amplitude spectra, Welch PSDs and dominant frequencies.")
 
 
 def main() -> None:

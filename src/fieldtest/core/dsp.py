@@ -70,13 +70,13 @@ def lowpass(x: np.ndarray, *, sfreq_hz: float, cutoff_hz: float, order: int = 4)
 
 
 def detrend(x: np.ndarray) -> np.ndarray:
-    """Remove the mean and the linear trend (a new array)."""
+    """Remove the mean and linear trend (a new array)."""
     return sp_signal.detrend(np.asarray(x, dtype=float), type="linear")
 
 
 @dataclass(frozen=True)
 class Spectrum:
-    """A single-sided amplitude spectrum: ``amplitude`` in the signal's unit, per frequency bin."""
+    """A single-sided spectrum: ``amplitude`` per frequency bin (unit of the signal, or unit²/Hz for a PSD)."""
 
     freq_hz: np.ndarray
     amplitude: np.ndarray
@@ -91,15 +91,16 @@ def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") 
 
     The window's coherent gain is divided out, so a sine of amplitude A peaks at about A.
     The FFT length is ``scipy.fft.next_fast_len`` of the record, so the resolution is
-    ``sfreq_hz / nfft``.
+    ``sfreq_hz / nfft``. ``x`` must be uniformly sampled and finite.
     """
     x = detrend(x)
     n = x.size
     if n < 8:
         raise SignalError(f"the signal has {n} samples; a spectrum needs at least 8")
     w = sp_signal.get_window(window, n, fftbins=False) if window else np.ones(n)
+    gain = w.sum()
     nfft = sp_fft.next_fast_len(n, real=True)
-    spec = np.abs(sp_fft.rfft(x * w, n=nfft)) * 2.0 / w.sum()
+    spec = np.abs(sp_fft.rfft(x * w, n=nfft)) * 2.0 / gain
     spec[0] /= 2.0
     return Spectrum(sp_fft.rfftfreq(nfft, d=1.0 / sfreq_hz), spec)
 
@@ -170,11 +171,40 @@ def dominant_frequency(spectrum: Spectrum, *, band_hz: tuple[float, float] = (0.
     peaks = peaks[(f[peaks] >= lo) & (f[peaks] <= hi)]
     if peaks.size == 0 or not np.any(a[peaks] > 0):
         return None
-    order = peaks[np.argsort(a[peaks])[::-1]]
     df = spectrum.resolution_hz
     refined = []
-    for k in order[: n_next + 1]:
+    for k in peaks:
         delta, amp = _refine(a, int(k))
         refined.append(Peak(float(f[k] + delta * df), amp))
+    refined = sorted(refined, key=lambda p: p.amplitude, reverse=True)[: n_next + 1]
     best = refined[0]
     return DominantFrequency(best.freq_hz, best.amplitude, df, (float(lo), float(hi)), refined[1:])
+
+
+def lowpass_valid(x: np.ndarray, valid: np.ndarray, *, sfreq_hz: float, cutoff_hz: float, order: int = 4,
+                  edge_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`lowpass` on each run of valid samples separately, so no gap is filtered across.
+
+    Runs too short for the filter, and ``edge_s`` at both ends of every run (where the
+    filter's start-up transient sits), become invalid.
+
+    Returns
+    -------
+    filtered, valid
+        Invalid samples are NaN.
+    """
+    from fieldtest.core.clean import segments
+
+    sos = butter_lowpass_sos(sfreq_hz=sfreq_hz, cutoff_hz=cutoff_hz, order=order)
+    padlen = 3 * (2 * len(sos) + 1)
+    edge = int(round(edge_s * sfreq_hz))
+    x = np.asarray(x, dtype=float)
+    out = np.full(x.shape, np.nan)
+    keep = np.zeros(x.shape, dtype=bool)
+    for a, b in segments(valid):
+        if b - a <= max(padlen, 2 * edge):
+            continue
+        out[a:b] = sp_signal.sosfiltfilt(sos, x[a:b])
+        keep[a + edge : b - edge] = True
+    out[~keep] = np.nan
+    return out, keep

@@ -73,11 +73,13 @@ def write_run(
     train_speed_kmh: float | None = None,
     description: str = "",
     binary_dtype: str = "float64",
+    csv_decimals: int = 9,
 ) -> Path:
     """Write a run folder: ``run.toml`` plus one file per source in format ``fmt``.
 
     ``binary_dtype`` is the sample type of data channels in parquet, tdms and mdf4 files
-    (``float32`` is what most DAQ systems log); time is always float64. Returns the folder.
+    (``float32`` is what most DAQ systems log); time is always float64. CSV files hold
+    ``csv_decimals`` decimals in the logged unit. Returns the folder.
     Raises ``ValueError`` for an unknown format.
     """
     if fmt not in FORMATS:
@@ -97,12 +99,12 @@ def write_run(
         doc["description"] = description
     doc["sources"] = {}
     for name, data in sources.items():
-        doc["sources"][name] = _write_source(folder, name, data, fmt, np.dtype(binary_dtype))
+        doc["sources"][name] = _write_source(folder, name, data, fmt, np.dtype(binary_dtype), csv_decimals)
     write_bytes(folder / "run.toml", tomli_w.dumps(doc).encode("utf-8"))
     return folder
 
 
-def _write_source(folder: Path, name: str, data: SourceData, fmt: str, dtype: np.dtype) -> dict:
+def _write_source(folder: Path, name: str, data: SourceData, fmt: str, dtype: np.dtype, csv_decimals: int) -> dict:
     file = f"{name}.{_EXT[fmt]}"
     raw = {data.channel(s)[0]: _to_raw(s, v, data.channel(s)[1]) for s, v in data.signals.items()}
     if fmt not in ("csv", "csv-eu"):
@@ -111,7 +113,7 @@ def _write_source(folder: Path, name: str, data: SourceData, fmt: str, dtype: np
     time_name = "time_s"
     uniform = _is_uniform(data.time_s)
     if fmt in ("csv", "csv-eu"):
-        _write_csv(folder / file, data.time_s, raw, european=fmt == "csv-eu", source=name)
+        _write_csv(folder / file, data.time_s, raw, european=fmt == "csv-eu", source=name, decimals=csv_decimals)
         spec["time"] = time_name
         if fmt == "csv-eu":
             spec.update(delimiter=";", decimal=",", skip_rows=2)
@@ -136,19 +138,15 @@ def _write_source(folder: Path, name: str, data: SourceData, fmt: str, dtype: np
     return spec
 
 
-def _write_csv(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], *, european: bool, source: str) -> None:
-    names = ["time_s", *raw]
-    block = np.column_stack([time_s, *raw.values()])
-    sep = ";" if european else ","
+def _write_csv(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], *, european: bool, source: str,
+               decimals: int) -> None:
+    import polars as pl
+
+    frame = pl.DataFrame({"time_s": np.asarray(time_s, dtype=float), **raw})
     with atomic_file(path) as fh:
         if european:
             fh.write(f"Messung;{source}\nErstellt;fieldtest\n".encode())
-        fh.write((sep.join(names) + "\n").encode())
-        lines = np.char.mod("%.9g", block)
-        text = "\n".join(sep.join(row) for row in lines) + "\n"
-        if european:
-            text = text.replace(".", ",")
-        fh.write(text.encode())
+        frame.write_csv(fh, separator=";" if european else ",", decimal_comma=european, float_precision=decimals)
 
 
 def _write_tdms(path: Path, time_s: np.ndarray, raw: dict[str, np.ndarray], *, uniform: bool,

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from fieldtest.stages import ingest
+from fieldtest.stages import filter as filter_stage
+from fieldtest.stages import ingest, spectrum, sync
 from fieldtest.stages.base import Stage
 
-STAGES: tuple[Stage, ...] = (ingest.STAGE,)
+STAGES: tuple[Stage, ...] = (ingest.STAGE, sync.STAGE, filter_stage.STAGE, spectrum.STAGE)
 STAGE_NAMES = tuple(s.name for s in STAGES)
 
 

@@ -62,7 +62,8 @@ def write_simulation(sim: SimulatedRun, out_dir: Path, *, fmt: str, vehicle_ref:
         f"simulated case {scn.case} at {scn.speed_kmh:g} km/h on {vehicle_ref}, seed {scn.seed}")
     folder = write_run(out_dir / scn.run_id, {"wheelset": wheelset, "posture": posture}, fmt=fmt,
                        leeward_side=scn.leeward_side, vehicle=vehicle_ref, run_id=scn.run_id,
-                       train_speed_kmh=scn.speed_kmh, description=description, binary_dtype="float32")
+                       train_speed_kmh=scn.speed_kmh, description=description, binary_dtype="float32",
+                       csv_decimals=6)
     write_json(out_dir / TRUTH_DIR / f"{scn.run_id}.json", {**sim.truth, "format": fmt})
     return folder
 

@@ -17,6 +17,7 @@ from scipy import signal as sp_signal
 from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass
 from fieldtest.core.models import MODELS, least_squares
 from fieldtest.core.peaks import cerr, largest_peaks
+from fieldtest.core.sync import explained_lag, physical_lag
 from fieldtest.core.vehicle import Vehicle
 from fieldtest.sim.dynamics import HalfVehicle
 from fieldtest.sim.wind import Gusts, aero_loads, case, field_wind, turbulence
@@ -129,7 +130,7 @@ def _pulse(t_w: np.ndarray, edges: np.ndarray, width_s: float) -> np.ndarray:
     return np.where(high, 5.0, 0.0)
 
 
-def _truth(scn: Scenario, hv: HalfVehicle, clean: dict[str, np.ndarray], fs: float) -> dict:
+def _truth(scn: Scenario, hv: HalfVehicle, t: np.ndarray, clean: dict[str, np.ndarray], fs: float) -> dict:
     post, acc = TRUTH_CUTOFF_HZ["posture"], TRUTH_CUTOFF_HZ["acceleration"]
     filt = {
         "roll_deg": lowpass(clean["roll_deg"], sfreq_hz=fs, cutoff_hz=post),
@@ -140,10 +141,17 @@ def _truth(scn: Scenario, hv: HalfVehicle, clean: dict[str, np.ndarray], fs: flo
     D = lowpass(clean["D"], sfreq_hz=fs, cutoff_hz=post)
     fits = {name: least_squares(spec, filt, D) for name, spec in MODELS.items()}
     spectra = {}
+    # over the span both logs cover, as the pipeline sees it
+    span = (t >= scn.artefacts.posture_offset_s) & (t <= t[-1] - 1.0)
     for key, series in (("roll", clean["roll_deg"]), ("lateral", clean["lateral_m"]), ("D", clean["D"]),
                         ("ay_bogie", clean["ay_bogie_mps2"]), ("ay_wheelset", clean["ay_wheelset_mps2"])):
-        dom = dominant_frequency(amplitude_spectrum(series, sfreq_hz=fs))
+        dom = dominant_frequency(amplitude_spectrum(series[span], sfreq_hz=fs), n_next=9)
         spectra[key] = dom.to_dict() if dom else None
+    # the lead of the wheel forces over the posture, which signal-based sync absorbs
+    lag = {k: physical_lag(t, D, filt[k], sfreq_hz=fs) for k in ("roll_deg", "lateral_m")}
+    # what cross-correlation sync absorbs: where roll and lateral together explain D best
+    lag["roll_deg+lateral_m"] = explained_lag(0.0, D, 0.0, np.column_stack([filt["roll_deg"], filt["lateral_m"]]),
+                                              fs=fs, center_s=0.0, half_width_s=0.5)[0]
     idx = largest_peaks(D, sfreq_hz=fs)
     peaks = []
     for i in idx:
@@ -159,7 +167,7 @@ def _truth(scn: Scenario, hv: HalfVehicle, clean: dict[str, np.ndarray], fs: flo
         "run_id": scn.run_id,
         "scenario": scn.model_dump(mode="json"),
         "sync": {"offset_s": art.posture_offset_s, "drift_ppm": art.posture_drift_ppm,
-                 "start_error_s": art.start_error_s},
+                 "start_error_s": art.start_error_s, "physical_lag_s": lag},
         "fits_clean": fits,
         "posture_bias": {"roll_deg": art.bias_roll_deg, "lateral_m": art.bias_lateral_m},
         "modes": [{"name": m.name, "freq_hz": m.freq_hz, "damped_freq_hz": m.damped_freq_hz,
@@ -203,7 +211,7 @@ def simulate_run(vehicle: Vehicle, scn: Scenario) -> SimulatedRun:
         "ay_wheelset_mps2": xdot[:, 9],
         "D": (forces["P_lee"] - forces["P_wind"]) / (forces["P_lee"] + forces["P_wind"]),
     }
-    truth = _truth(scn, hv, clean, fs)
+    truth = _truth(scn, hv, t, clean, fs)
     art = scn.artefacts
 
     # --- wheelset log (wheelset clock), leeward frame first ----------------------------

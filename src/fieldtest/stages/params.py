@@ -15,7 +15,36 @@ class IngestParams(_Section):
     gap_factor: float = Field(1.5, gt=1, description="a step this many times the median step is a gap")
 
 
+class SyncParams(_Section):
+    grid_rate_hz: float = Field(260.0, gt=0, description="rate of the common grid on the wheelset clock")
+    search_s: float = Field(10.0, gt=0, description="cross-correlation and pulse search window around the start-stamp offset")
+    xcorr_window_s: float = Field(30.0, gt=1, description="window length for the drift from cross-correlation")
+    max_drift_ppm: float = Field(200.0, gt=0)
+    max_gap_samples: int = Field(3, ge=1, description="longest gap (in samples) that may be interpolated across")
+    despike_half_window: int = Field(5, ge=1, description="Hampel filter half-window (samples)")
+    despike_n_sigma: float = Field(6.0, gt=0)
+    despike_min_deg: float = Field(0.5, ge=0, description="smallest deviation of an angle that counts as a spike")
+    despike_min_m: float = Field(0.02, ge=0, description="smallest deviation of a length that counts as a spike")
+    min_load_fraction: float = Field(0.05, gt=0, lt=1, description="D is undefined where P_L + P_W is below this share of its median")
+
+
+class FilterParams(_Section):
+    cutoff_hz: float = Field(2.0, gt=0, description="zero-phase low-pass of D, the indices, roll and lateral")
+    accel_cutoff_hz: float = Field(1.0, gt=0, description="zero-phase low-pass of the accelerations (the paper)")
+    order: int = Field(4, ge=1, le=10, description="Butterworth order of each pass")
+    edge_s: float = Field(0.5, ge=0, description="trimmed at both ends of every valid stretch")
+
+
+class SpectrumParams(_Section):
+    band_hz: tuple[float, float] = Field((0.2, 5.0), description="search band of the dominant frequency")
+    n_next: int = Field(3, ge=0, description="further peaks reported")
+    welch_segment_s: float = Field(60.0, gt=0)
+
+
 class Params(_Section):
     """All stage parameters. Sections are named after their stage."""
 
     ingest: IngestParams = IngestParams()
+    sync: SyncParams = SyncParams()
+    filter: FilterParams = FilterParams()
+    spectrum: SpectrumParams = SpectrumParams()

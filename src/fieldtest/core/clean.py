@@ -1,0 +1,97 @@
+"""Despiking and resampling onto a uniform grid, with invalid samples marked, never invented."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from fieldtest.errors import SignalError
+
+_MAD_TO_SIGMA = 1.4826
+
+
+def hampel(x: np.ndarray, *, half_window: int = 5, n_sigma: float = 6.0, min_deviation: float = 0.0
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Hampel filter: replace samples far from their rolling median by that median.
+
+    A sample is a spike when it is more than ``n_sigma`` robust standard deviations
+    (1.4826·MAD of its window) *and* more than ``min_deviation`` from the window's median.
+    The second condition keeps quiet stretches, where the MAD is tiny, from flagging noise.
+
+    Returns
+    -------
+    cleaned, spikes
+        A new array, and the boolean mask of the samples that were replaced.
+    """
+    if half_window < 1:
+        raise SignalError(f"half_window ({half_window}) must be at least 1")
+    x = np.asarray(x, dtype=float)
+    size = 2 * half_window + 1
+    med = ndimage.median_filter(x, size=size, mode="nearest")
+    mad = ndimage.median_filter(np.abs(x - med), size=size, mode="nearest")
+    dev = np.abs(x - med)
+    spikes = (dev > n_sigma * _MAD_TO_SIGMA * mad) & (dev > min_deviation)
+    return np.where(spikes, med, x), spikes
+
+
+def uniform_grid(start_s: float, end_s: float, *, sfreq_hz: float) -> np.ndarray:
+    """Times ``start, start + 1/f, ...`` not beyond ``end`` (the grid is anchored at whole sample steps)."""
+    if end_s <= start_s:
+        raise SignalError(f"the grid is empty: end ({end_s:g} s) is not after start ({start_s:g} s)")
+    first = np.ceil(start_s * sfreq_hz - 1e-9)
+    last = np.floor(end_s * sfreq_hz + 1e-9)
+    return np.arange(first, last + 1) / sfreq_hz
+
+
+def resample(t: np.ndarray, columns: dict[str, np.ndarray], grid: np.ndarray, *, max_gap_s: float
+             ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Linear interpolation of ``columns`` (sampled at increasing times ``t``) onto ``grid``.
+
+    A grid point is valid only when it lies inside the record and the two samples around it
+    are at most ``max_gap_s`` apart, so no value is interpolated across a longer gap.
+    Non-finite input samples invalidate the grid points next to them. Invalid grid points
+    are NaN in every output column.
+
+    Returns
+    -------
+    resampled, valid
+    """
+    t = np.asarray(t, dtype=float)
+    right = np.searchsorted(t, grid, side="left")
+    inside = (grid >= t[0]) & (grid <= t[-1])
+    r = np.clip(right, 1, t.size - 1)
+    l = r - 1
+    exact = inside & (t[np.clip(right, 0, t.size - 1)] == grid)
+    span = t[r] - t[l]
+    valid = inside & ((span <= max_gap_s + 1e-12) | exact)
+    out = {}
+    for name, values in columns.items():
+        v = np.asarray(values, dtype=float)
+        finite = np.isfinite(v)
+        ok = valid & ((finite[l] & finite[r]) | (exact & finite[np.clip(right, 0, t.size - 1)]))
+        y = np.interp(grid, t, np.where(finite, v, 0.0))
+        out[name] = np.where(ok, y, np.nan)
+        valid = valid & ok
+    for name in out:
+        out[name] = np.where(valid, out[name], np.nan)
+    return out, valid
+
+
+def segments(valid: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` index pairs of the runs of True in ``valid``."""
+    v = np.concatenate([[False], np.asarray(valid, dtype=bool), [False]])
+    edges = np.flatnonzero(np.diff(v.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def bridge(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Straight lines across invalid stretches, from the valid samples either side (a new array).
+
+    For spectra only: a gap's own samples are never used, and a slow signal is distorted far
+    less by a line across a short gap than by zero-filling it. Fits never see bridged samples.
+    """
+    valid = np.asarray(valid, dtype=bool)
+    if valid.sum() < 2:
+        raise SignalError(f"only {int(valid.sum())} valid sample(s); at least 2 are needed")
+    idx = np.arange(valid.size)
+    return np.interp(idx, idx[valid], np.asarray(x, dtype=float)[valid])

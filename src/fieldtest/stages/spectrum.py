@@ -1,0 +1,68 @@
+"""Spectrum: amplitude spectra, Welch PSDs and dominant frequencies of posture, D and accelerations."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldtest.core.clean import bridge
+from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, welch_psd
+from fieldtest.io.store import read_table, write_table
+from fieldtest.stages.base import RunContext, Stage, StageOutput
+from fieldtest.stages.params import SpectrumParams
+from fieldtest.stages.sync import ALIGNED
+
+NAME, VERSION = "spectrum", 1
+
+#: results.json key → aligned column.
+SIGNALS = {"roll": "roll_deg", "lateral": "lateral_m", "D": "D", "ay_bogie": "ay_bogie_mps2",
+           "ay_wheelset": "ay_wheelset_mps2"}
+
+
+def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
+    aligned, meta = read_table(ctx.store.path("sync", ALIGNED))
+    fs = meta["grid_rate_hz"]
+    valid = aligned["valid"].astype(bool)
+    amp, psd, spectra, warnings = {}, {}, {}, []
+    freq = psd_freq = None
+    for key, column in SIGNALS.items():
+        if column not in aligned:
+            continue
+        ok = valid & np.isfinite(aligned[column])
+        if ok.sum() < 16:
+            warnings.append(f"spectrum: {key} has too few valid samples for a spectrum")
+            spectra[key] = None
+            continue
+        series = bridge(aligned[column], ok)
+        bridged = 1.0 - ok.mean()
+        if bridged > 0.01:
+            warnings.append(f"spectrum: {bridged:.1%} of {key} is bridged across gaps")
+        spec = amplitude_spectrum(series, sfreq_hz=fs)
+        dens = welch_psd(series, sfreq_hz=fs, segment_s=params.welch_segment_s)
+        freq, psd_freq = spec.freq_hz, dens.freq_hz
+        amp[key], psd[key] = spec.amplitude, dens.amplitude
+        dom = dominant_frequency(spec, band_hz=params.band_hz, n_next=params.n_next)
+        if dom is None:
+            warnings.append(f"spectrum: {key} has no peak in {params.band_hz[0]:g}-{params.band_hz[1]:g} Hz "
+                            "(a flat or dead channel?)")
+            spectra[key] = None
+        else:
+            spectra[key] = dom.to_dict()
+    prov = {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}
+    if freq is not None:
+        write_table(ctx.store.path(NAME, "amplitude.parquet"), {"freq_hz": freq, **amp},
+                    {"units": {"freq_hz": "Hz", **{k: meta["units"].get(SIGNALS[k], "") for k in amp}},
+                     "provenance": prov})
+        write_table(ctx.store.path(NAME, "psd.parquet"), {"freq_hz": psd_freq, **psd},
+                    {"units": {"freq_hz": "Hz", **{k: f"({meta['units'].get(SIGNALS[k], '')})^2/Hz" for k in psd}},
+                     "provenance": prov})
+    return StageOutput(results={"spectra": spectra}, warnings=warnings)
+
+
+STAGE = Stage(
+    name=NAME,
+    version=VERSION,
+    reads=(f"sync/{ALIGNED}",),
+    writes=(f"{NAME}/amplitude.parquet", f"{NAME}/psd.parquet"),
+    func=run,
+    description="single-sided amplitude spectra and Welch PSDs, dominant frequency in a band",
+)

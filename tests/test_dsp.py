@@ -1,0 +1,134 @@
+"""Signal processing against known answers: sines, attenuation in dB, zero phase, gaps, spikes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fieldtest.core.clean import hampel, resample, segments, uniform_grid
+from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass, lowpass_valid, welch_psd
+from fieldtest.errors import SignalError
+
+RATES = [260.0, 173.3]  # the nominal rate, and an awkward one
+
+
+def _sine(f_hz, fs, duration_s=120.0, amp=1.0, phase=0.3):
+    t = np.arange(int(duration_s * fs)) / fs
+    return t, amp * np.sin(2 * np.pi * f_hz * t + phase)
+
+
+@pytest.mark.parametrize("fs", RATES)
+@pytest.mark.parametrize("f", [0.59, 0.84])
+def test_dominant_frequency_lands_within_one_bin(fs, f):
+    rng = np.random.default_rng(1)
+    t, x = _sine(f, fs, amp=1.5)
+    x = x + 0.2 * rng.standard_normal(t.size) + 0.01 * t + 3.0  # noise, a trend and an offset
+    spec = amplitude_spectrum(x, sfreq_hz=fs)
+    dom = dominant_frequency(spec)
+    assert abs(dom.dominant_hz - f) < spec.resolution_hz
+    assert dom.resolution_hz == pytest.approx(spec.resolution_hz)
+    assert dom.amplitude == pytest.approx(1.5, rel=0.05)  # the Hann window's gain is divided out
+
+
+def test_next_peaks_are_reported():
+    fs = 260.0
+    t, a = _sine(0.84, fs, amp=1.0)
+    _, b = _sine(2.3, fs, amp=0.4)
+    dom = dominant_frequency(amplitude_spectrum(a + b, sfreq_hz=fs), n_next=2)
+    assert dom.dominant_hz == pytest.approx(0.84, abs=0.01)
+    assert dom.next_peaks[0].freq_hz == pytest.approx(2.3, abs=0.01)
+
+
+def test_no_peak_in_band_is_none():
+    assert dominant_frequency(amplitude_spectrum(np.zeros(1000), sfreq_hz=260.0)) is None
+    with pytest.raises(SignalError, match=r"band_hz \(5, 1\) must satisfy"):
+        dominant_frequency(amplitude_spectrum(np.ones(100), sfreq_hz=260.0), band_hz=(5, 1))
+
+
+def _gain_db(f_hz, fs, cutoff):
+    t, x = _sine(f_hz, fs, duration_s=60.0)
+    y = lowpass(x, sfreq_hz=fs, cutoff_hz=cutoff)
+    mid = slice(t.size // 4, 3 * t.size // 4)  # away from the ends
+    return 20 * np.log10(np.sqrt(np.mean(y[mid] ** 2)) / np.sqrt(np.mean(x[mid] ** 2)))
+
+
+@pytest.mark.parametrize("fs", RATES)
+def test_filter_attenuation_in_db(fs):
+    assert _gain_db(0.3, fs, 2.0) > -0.01  # pass band: flat
+    assert _gain_db(2.0, fs, 2.0) == pytest.approx(-6.02, abs=0.1)  # cut-off of a forward-backward pass
+    assert _gain_db(8.0, fs, 2.0) < -90  # four times the cut-off: 2 × 4th order
+    assert _gain_db(26.0, fs, 2.0) < -120  # wheel-rotation ripple at 250 km/h
+
+
+def test_zero_phase():
+    fs = 260.0
+    t, x = _sine(0.84, fs, duration_s=60.0)
+    y = lowpass(x, sfreq_hz=fs, cutoff_hz=2.0)
+    mid = slice(t.size // 4, 3 * t.size // 4)
+    # a causal 4th-order Butterworth would delay 0.84 Hz by ~0.1 s; filtfilt not at all
+    lags = np.arange(-20, 21)
+    c = [np.dot(x[mid], np.roll(y, k)[mid]) for k in lags]
+    assert lags[int(np.argmax(c))] == 0
+    np.testing.assert_allclose(y[mid], x[mid], atol=2e-3)
+
+
+def test_cutoff_at_or_above_nyquist_is_an_error():
+    with pytest.raises(SignalError, match=r"cutoff_hz \(130\) must be less than the Nyquist frequency 130"):
+        lowpass(np.zeros(1000), sfreq_hz=260.0, cutoff_hz=130.0)
+    with pytest.raises(SignalError, match=r"cutoff_hz \(-1\) must be positive"):
+        lowpass(np.zeros(1000), sfreq_hz=260.0, cutoff_hz=-1.0)
+
+
+def test_lowpass_does_not_modify_its_input():
+    x = np.random.default_rng(0).standard_normal(2000)
+    before = x.copy()
+    lowpass(x, sfreq_hz=260.0, cutoff_hz=2.0)
+    np.testing.assert_array_equal(x, before)
+
+
+def test_lowpass_valid_never_filters_across_a_gap():
+    fs = 260.0
+    x = np.zeros(4000)
+    x[2000:2100] = 1e6  # what sits in a gap must not leak into its neighbours
+    valid = np.ones(4000, dtype=bool)
+    valid[2000:2100] = False
+    y, ok = lowpass_valid(x, valid, sfreq_hz=fs, cutoff_hz=2.0, edge_s=0.5)
+    assert np.all(np.isnan(y[~ok]))
+    assert np.nanmax(np.abs(y)) < 1e-9
+    assert not ok[2000 - 130 : 2100 + 130].any()  # 0.5 s trimmed each side of the gap
+    assert segments(ok) == [(130, 2000 - 130), (2100 + 130, 4000 - 130)]
+
+
+def test_hampel_finds_isolated_spikes():
+    rng = np.random.default_rng(3)
+    fs = 260.0
+    t = np.arange(5000) / fs
+    x = 2.0 * np.sin(2 * np.pi * 0.6 * t) + 0.02 * rng.standard_normal(t.size)
+    spiky = x.copy()
+    where = [400, 1234, 3333]
+    spiky[where] += [3.0, -4.0, 2.5]
+    cleaned, spikes = hampel(spiky, half_window=5, n_sigma=6.0, min_deviation=0.5)
+    assert np.flatnonzero(spikes).tolist() == where
+    assert np.max(np.abs(cleaned - x)) < 0.1
+
+
+def test_resample_marks_gaps_and_bridges_short_ones():
+    fs = 260.0
+    t = np.arange(2600) / fs * 1.0001  # slightly fast clock
+    x = np.sin(t)
+    keep = np.ones(t.size, dtype=bool)
+    keep[1000:1002] = False  # 2 missing samples: bridged
+    keep[2000:2050] = False  # 50 missing samples: a real gap
+    grid = uniform_grid(t[0], t[-1], sfreq_hz=fs)
+    out, valid = resample(t[keep], {"x": x[keep]}, grid, max_gap_s=3.5 / fs)
+    gap = (grid > t[1999]) & (grid < t[2050])
+    assert not valid[gap].any() and np.all(np.isnan(out["x"][gap]))
+    assert valid[~gap].all()
+    np.testing.assert_allclose(out["x"][valid], np.sin(grid[valid]), atol=1e-5)
+
+
+def test_welch_psd_integrates_to_the_variance():
+    fs = 260.0
+    x = np.random.default_rng(5).standard_normal(int(600 * fs))
+    psd = welch_psd(x, sfreq_hz=fs)
+    assert np.trapezoid(psd.amplitude, psd.freq_hz) == pytest.approx(1.0, rel=0.05)

@@ -1,0 +1,107 @@
+"""Simulated runs through every stage that exists, checked against their ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fieldtest.io.store import read_table
+from fieldtest.runner.run import process_campaign
+from fieldtest.runner.simulate import simulate_to
+from fieldtest.sim.scenario import Scenario
+
+FS = 260.0
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    raw = root / "raw"
+    common = {"gaps": 3, "spikes": 4, "bias_roll_deg": 0.05, "bias_lateral_m": 0.002}
+    runs = [
+        (Scenario(run_id="PULSE", case="field", duration_s=150.0, seed=11, deflections=True,
+                  artefacts={**common, "pulse": True, "posture_offset_s": 2.2, "posture_drift_ppm": 70.0}), "csv"),
+        (Scenario(run_id="XCORR", case="A", duration_s=60.0, seed=12,
+                  artefacts={**common, "posture_offset_s": 4.1, "posture_drift_ppm": -60.0, "start_error_s": -1.3}),
+         "parquet"),
+        (Scenario(run_id="LEFT", case="B", duration_s=60.0, seed=13, leeward_side="left",
+                  artefacts={**common, "posture_offset_s": 3.3}), "csv-eu"),
+    ]
+    for scn, fmt in runs:
+        simulate_to(scn, raw, fmt=fmt)
+    out = root / "out"
+    outcomes = process_campaign(raw, out)
+    assert all(o.ok for o in outcomes), [o.errors for o in outcomes]
+    truth = {scn.run_id: json.loads((raw / "truth" / f"{scn.run_id}.json").read_text()) for scn, _ in runs}
+    results = {scn.run_id: json.loads((out / scn.run_id / "results.json").read_text()) for scn, _ in runs}
+    return out, truth, results
+
+
+def test_pulse_recovers_offset_drift_and_physical_lag(campaign):
+    _, truth, results = campaign
+    sync, t = results["PULSE"]["sync"], truth["PULSE"]["sync"]
+    assert sync["method"] == "pulse"
+    assert abs(sync["offset_s"] - t["offset_s"]) < 1 / FS
+    assert abs(sync["drift_ppm"] - t["drift_ppm"]) < 5.0
+    assert sync["physical_lag_s"] == pytest.approx(t["physical_lag_s"]["roll_deg"], abs=0.01)
+    assert sync["physical_lag_s"] < 0  # the wheel forces lead the car-body
+
+
+@pytest.mark.parametrize("run", ["XCORR", "LEFT"])
+def test_xcorr_recovers_offset_plus_the_physical_lead(campaign, run):
+    out, truth, results = campaign
+    sync, t = results[run]["sync"], truth[run]["sync"]
+    assert sync["method"] == "xcorr"
+    assert "physical_lag_s" not in sync  # only a pulse can separate lag from clock offset
+    signal = read_table(out / run / "sync" / "aligned.parquet")[1]["sync_details"]["signal"]
+    assert signal == "roll_deg+lateral_m"
+    # the correlation absorbs the lead of D over the posture combination that explains it best
+    assert abs(sync["offset_s"] - (t["offset_s"] + t["physical_lag_s"][signal])) < 0.05
+    assert abs(sync["offset_s"] - t["offset_s"]) < 0.25
+
+
+@pytest.mark.parametrize("run", ["PULSE", "XCORR", "LEFT"])
+def test_dominant_frequencies_match_the_truth(campaign, run):
+    _, truth, results = campaign
+    for key in ("roll", "lateral", "D"):
+        got, want = results[run]["spectra"][key], truth[run]["spectra"][key]
+        # a wind-driven spectrum can have peaks within a few per cent of each other; then noise
+        # decides which comes out on top, and the one reported must be one of them
+        rivals = [{"freq_hz": want["dominant_hz"], "amplitude": want["amplitude"]}, *want["next_peaks"]]
+        candidates = [p["freq_hz"] for p in rivals if p["amplitude"] >= 0.9 * want["amplitude"]]
+        assert min(abs(got["dominant_hz"] - f) for f in candidates) <= got["resolution_hz"], (key, got, want)
+
+
+def test_spikes_are_counted_and_gaps_are_invalid(campaign):
+    out, truth, results = campaign
+    res = results["PULSE"]
+    assert any("removed" in w and "spike" in w for w in res["warnings"])
+    summary = json.loads((out / "PULSE" / "sync" / "summary.json").read_text())
+    assert sum(summary["results"]["quality"]["spikes_removed"].values()) == 4
+    assert summary["results"]["quality"]["invalid_samples"] > 0
+
+
+def test_posture_rebuilt_from_deflections_matches_the_posture_log(campaign):
+    out, _, _ = campaign
+    cols, _ = read_table(out / "PULSE" / "filter" / "filtered.parquet")
+    ok = cols["valid"].astype(bool)
+    # the posture log has a roll bias of 0.05 deg and a lateral bias of 2 mm; the deflections have none
+    np.testing.assert_allclose(cols["roll_from_deflections_deg"][ok] + 0.05, cols["roll_deg"][ok], atol=0.01)
+    # Eq. 12 leaves out the wheelsets' own offset from the track: a few mm under strong
+    # wind, plus the track irregularity the wheelsets do not follow exactly
+    diff = cols["lateral_m"][ok] - 0.002 - cols["lateral_from_deflections_m"][ok]
+    assert np.abs(diff).max() < 0.012
+    assert np.corrcoef(cols["lateral_m"][ok], cols["lateral_from_deflections_m"][ok])[0, 1] > 0.99
+
+
+def test_leeward_left_run_is_in_the_leeward_frame(campaign):
+    out, truth, _ = campaign
+    cols, _ = read_table(out / "LEFT" / "filter" / "filtered.parquet")
+    ok = cols["valid"].astype(bool)
+    D = cols["D"][ok]
+    assert D.max() > 0.3 and D.min() < -0.3  # Case B: the reversed gust drives D negative
+    peak = max(truth["LEFT"]["peaks"], key=lambda p: abs(p["D"]))
+    i = int(np.argmin(np.abs(cols["time_s"] - peak["time_s"])))
+    assert np.sign(cols["D"][i]) == np.sign(peak["D"])

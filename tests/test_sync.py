@@ -1,0 +1,142 @@
+"""Clock sync on synthetic pairs with a known offset and drift; the leeward frame; indices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fieldtest.core import indices
+from fieldtest.core.sync import rising_edges, sync_by_pulse, sync_by_start, sync_by_xcorr
+from fieldtest.errors import SyncError
+
+FS = 260.0
+
+
+class Pair:
+    """A wheelset and a posture log of one motion, on two clocks: t_w = offset + (1 + drift) t_p."""
+
+    def __init__(self, *, offset_s, drift_ppm, duration_s=300.0, seed=0, pulse=True):
+        rng = np.random.default_rng(seed)
+        freqs = rng.uniform(0.2, 1.5, 12)
+        phases = rng.uniform(0, 2 * np.pi, (2, 12))
+        amps = rng.uniform(0.3, 1.0, (2, 12))
+        self.roll = lambda t: (amps[0] * np.sin(2 * np.pi * freqs * t[:, None] + phases[0])).sum(1)  # noqa: E731
+        self.lat = lambda t: 0.01 * (amps[1] * np.sin(2 * np.pi * freqs * t[:, None] + phases[1])).sum(1)  # noqa: E731
+        self.t_w = np.arange(int(duration_s * FS)) / FS
+        self.D = 0.13 * self.roll(self.t_w) + 1.8 * self.lat(self.t_w) + 0.01 + 0.002 * rng.standard_normal(self.t_w.size)
+        n_p = int((duration_s - offset_s - 2) * FS)
+        self.t_p = np.arange(n_p) / FS
+        at_w = offset_s + (1 + drift_ppm * 1e-6) * self.t_p
+        self.posture = {"roll_deg": self.roll(at_w), "lateral_m": self.lat(at_w)}
+        edges = np.cumsum(rng.uniform(2.0, 6.0, int(duration_s / 2)))
+        edges = edges[edges < duration_s - 1]
+        level = lambda t: np.where((t[:, None] >= edges) & (t[:, None] < edges + 0.1), 5.0, 0.0).max(1)  # noqa: E731
+        self.sync_w = level(self.t_w)
+        self.sync_p = level(at_w)
+
+
+@pytest.mark.parametrize("drift_ppm", [80.0, -80.0])
+def test_pulse_gives_offset_within_a_sample_and_drift_within_5_ppm(drift_ppm):
+    pair = Pair(offset_s=4.321, drift_ppm=drift_ppm)
+    clock = sync_by_pulse(rising_edges(pair.t_w, pair.sync_w), rising_edges(pair.t_p, pair.sync_p),
+                          coarse_offset_s=4.321 + 1.3, search_s=10.0, sfreq_hz=FS)
+    assert clock.method == "pulse"
+    assert abs(clock.offset_s - 4.321) < 1 / FS
+    assert abs(clock.drift_ppm - drift_ppm) < 5.0
+    assert clock.quality > 0.8
+    assert clock.warnings == []
+
+
+@pytest.mark.parametrize("drift_ppm", [80.0, -80.0])
+def test_xcorr_gives_offset_within_015_s(drift_ppm):
+    pair = Pair(offset_s=6.5, drift_ppm=drift_ppm, seed=4)
+    clock = sync_by_xcorr(pair.t_w, pair.D, pair.t_p, pair.posture, coarse_offset_s=6.5 - 1.4, search_s=10.0,
+                          sfreq_hz=FS, window_s=30.0)
+    assert clock.method == "xcorr"
+    assert abs(clock.offset_s - 6.5) < 0.15
+    assert abs(clock.drift_ppm - drift_ppm) < 20.0  # measured from windows along the 5-minute record
+    assert clock.quality > 0.9
+
+
+def test_xcorr_fails_cleanly_on_unrelated_signals():
+    pair = Pair(offset_s=3.0, drift_ppm=0.0, duration_s=120.0)
+    noise = np.random.default_rng(9).standard_normal(pair.t_p.size)
+    with pytest.raises(SyncError, match="D does not correlate with posture"):
+        sync_by_xcorr(pair.t_w, pair.D, pair.t_p, {"roll_deg": noise}, coarse_offset_s=3.0, search_s=5.0, sfreq_hz=FS)
+
+
+def test_periodic_pulse_is_disambiguated_by_start_stamps():
+    t_w = np.arange(int(120 * FS)) / FS
+    edges = np.arange(1.0, 119.0, 1.0)  # a plain 1 Hz PPS: every whole-second offset matches
+    sync_w = np.where(((t_w[:, None] >= edges) & (t_w[:, None] < edges + 0.1)).any(1), 5.0, 0.0)
+    t_p = np.arange(int(110 * FS)) / FS
+    at_w = 3.25 + t_p
+    sync_p = np.where(((at_w[:, None] >= edges) & (at_w[:, None] < edges + 0.1)).any(1), 5.0, 0.0)
+    clock = sync_by_pulse(rising_edges(t_w, sync_w), rising_edges(t_p, sync_p), coarse_offset_s=3.5,
+                          search_s=10.0, sfreq_hz=FS)
+    assert abs(clock.offset_s - 3.25) < 1 / FS
+    assert any("ambiguous" in w for w in clock.warnings)
+
+
+def test_start_stamps_are_the_last_resort():
+    clock = sync_by_start(2.0)
+    assert (clock.method, clock.offset_s, clock.drift_ppm) == ("start", 2.0, 0.0)
+    with pytest.raises(SyncError, match="neither a sync pulse"):
+        sync_by_start(None)
+
+
+def test_rising_edges_are_interpolated():
+    t = np.arange(10) / 10.0
+    v = np.array([0, 0, 0, 2.5, 5, 5, 0, 0, 5, 5], dtype=float)
+    np.testing.assert_allclose(rising_edges(t, v), [0.3, 0.75])
+
+
+def test_wind_reversal_makes_D_change_sign():
+    # leeward right: a gust to the right loads the right wheel; then the wind reverses
+    P_right = np.array([80e3, 95e3, 60e3])
+    P_left = np.array([80e3, 65e3, 100e3])
+    cols = indices.leeward_frame({"P_left_N": P_left, "P_right_N": P_right, "roll_deg": np.array([0.0, 1.0, -1.5])},
+                                 "right")
+    D, ok = indices.overturning(cols["P_lee_N"], cols["P_wind_N"])
+    np.testing.assert_allclose(D, [0.0, 30 / 160, -40 / 160])
+    assert ok.all()
+    # the same physical event logged by a vehicle whose leeward side is the left
+    mirrored = indices.leeward_frame({"P_left_N": P_right, "P_right_N": P_left, "roll_deg": np.array([0.0, -1.0, 1.5])},
+                                     "left")
+    D2, _ = indices.overturning(mirrored["P_lee_N"], mirrored["P_wind_N"])
+    np.testing.assert_allclose(D2, D)
+    np.testing.assert_allclose(mirrored["roll_deg"], cols["roll_deg"])
+
+
+def test_D_is_undefined_where_the_wheelset_is_unloaded():
+    D, ok = indices.overturning(np.array([50e3, 10.0, 60e3]), np.array([50e3, -5.0, 40e3]))
+    assert ok.tolist() == [True, False, True]
+    assert np.isnan(D[1])
+
+
+def test_unloading_equals_D_and_QP():
+    P_lee, P_wind = np.array([90e3]), np.array([50e3])
+    D, _ = indices.overturning(P_lee, P_wind)
+    np.testing.assert_allclose(indices.unloading(P_lee, P_wind), D)
+    np.testing.assert_allclose(indices.derailment(np.array([20e3]), P_lee, min_load=1e3), [20 / 90])
+    np.testing.assert_allclose(indices.overturning_static(P_lee, P_wind, static_load=140e3), [40 / 140])
+
+
+def test_posture_from_deflections_eqs_7_to_12():
+    b_S, b_P = 1.23, 1.0
+    theta_B, theta_Ws = np.deg2rad(1.5), np.deg2rad(0.4)
+    roll, lat = indices.posture_from_deflections(
+        -b_S * theta_B, b_S * theta_B, -b_P * theta_Ws, b_P * theta_Ws, np.array(0.03), np.array(0.004),
+        b_S_m=b_S, b_P_m=b_P)
+    assert roll == pytest.approx(1.9)
+    assert lat == pytest.approx(0.034)
+
+
+def test_periodic_motion_is_flagged_ambiguous_and_stamps_decide():
+    t_w = np.arange(int(120 * FS)) / FS
+    D = 0.2 * np.sin(2 * np.pi * 0.59 * t_w)  # a pure sine: every period correlates as well
+    t_p = np.arange(int(100 * FS)) / FS
+    roll = 1.5 * np.sin(2 * np.pi * 0.59 * (3.0 + t_p))
+    clock = sync_by_xcorr(t_w, D, t_p, {"roll_deg": roll}, coarse_offset_s=3.2, search_s=10.0, sfreq_hz=FS)
+    assert abs(clock.offset_s - 3.0) < 0.05
+    assert any("ambiguous" in w for w in clock.warnings)
