@@ -21,7 +21,7 @@ def campaign(tmp_path_factory):
     raw = root / "raw"
     common = {"gaps": 3, "spikes": 4, "bias_roll_deg": 0.05, "bias_lateral_m": 0.002}
     runs = [
-        (Scenario(run_id="PULSE", case="field", duration_s=150.0, seed=11, deflections=True,
+        (Scenario(run_id="PULSE", case="field", duration_s=240.0, seed=11, deflections=True,
                   artefacts={**common, "pulse": True, "posture_offset_s": 2.2, "posture_drift_ppm": 70.0}), "csv"),
         (Scenario(run_id="XCORR", case="A", duration_s=60.0, seed=12,
                   artefacts={**common, "posture_offset_s": 4.1, "posture_drift_ppm": -60.0, "start_error_s": -1.3}),
@@ -88,7 +88,8 @@ def test_posture_rebuilt_from_deflections_matches_the_posture_log(campaign):
     cols, _ = read_table(out / "PULSE" / "filter" / "filtered.parquet")
     ok = cols["valid"].astype(bool)
     # the posture log has a roll bias of 0.05 deg and a lateral bias of 2 mm; the deflections have none
-    np.testing.assert_allclose(cols["roll_from_deflections_deg"][ok] + 0.05, cols["roll_deg"][ok], atol=0.01)
+    # (posture noise 0.02 deg, low-passed to 2 Hz: σ ≈ 0.004 deg; 0.02 is five σ)
+    np.testing.assert_allclose(cols["roll_from_deflections_deg"][ok] + 0.05, cols["roll_deg"][ok], atol=0.02)
     # Eq. 12 leaves out the wheelsets' own offset from the track: a few mm under strong
     # wind, plus the track irregularity the wheelsets do not follow exactly
     diff = cols["lateral_m"][ok] - 0.002 - cols["lateral_from_deflections_m"][ok]

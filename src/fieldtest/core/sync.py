@@ -49,11 +49,17 @@ class ClockMap:
 # --- pulse -----------------------------------------------------------------------------
 
 
-def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None) -> np.ndarray:
-    """Times of upward crossings of ``threshold`` (default: midway between the lowest and highest
-    value), linearly interpolated between the two samples around each crossing."""
+def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None, falling: bool = False) -> np.ndarray:
+    """Times of upward (or, with ``falling``, downward) crossings of ``threshold``.
+
+    The threshold defaults to midway between the lowest and highest value; each crossing is
+    linearly interpolated between the two samples around it. Crossings across a logging gap
+    (a step longer than 1.5 median steps) are dropped: their time is not reliable.
+    """
     t = np.asarray(t, dtype=float)
     v = np.asarray(v, dtype=float)
+    if falling:
+        return rising_edges(t, -v, threshold=None if threshold is None else -threshold)
     finite = np.isfinite(v)
     if finite.sum() < 2:
         return np.empty(0)
@@ -67,7 +73,7 @@ def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None
     if k.size == 0:
         return np.empty(0)
     dt_ = t[k + 1] - t[k]
-    gap_ok = dt_ <= 1.5 * np.median(np.diff(t))  # an edge across a logging gap has no reliable time
+    gap_ok = dt_ <= 1.5 * np.median(np.diff(t))
     k, dt_ = k[gap_ok], dt_[gap_ok]
     frac = (threshold - v[k]) / (v[k + 1] - v[k])
     return t[k] + frac * dt_
@@ -81,7 +87,8 @@ def _nearest(sorted_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: float, search_s: float,
-                  sfreq_hz: float, max_drift_ppm: float = 200.0, min_edges: int = 3) -> ClockMap:
+                  sfreq_hz: float, max_drift_ppm: float = 200.0, min_edges: int = 3,
+                  falling_w: np.ndarray | None = None, falling_p: np.ndarray | None = None) -> ClockMap:
     """Offset and drift from matched pulse edges.
 
     Parameters
@@ -94,6 +101,9 @@ def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: 
         Only offsets within this distance of ``coarse_offset_s`` are considered.
     sfreq_hz
         Sampling rate, which sets the matching tolerance.
+    falling_w, falling_p
+        Falling-edge times, when known: they join the line fit as further pairs, which halves
+        the variance that sampling puts on offset and drift.
 
     Raises
     ------
@@ -122,23 +132,32 @@ def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: 
     if rivals.size:
         warnings.append(f"sync pulse is ambiguous: offsets {chosen:.3f} s and {float(rivals[0]):.3f} s match equally "
                         f"well; the start stamps chose {chosen:.3f} s")
+    sets = [(ew, ep)]
+    if falling_w is not None and falling_p is not None and len(falling_w) and len(falling_p):
+        sets.append((np.sort(np.asarray(falling_w, float)), np.sort(np.asarray(falling_p, float))))
     a, b = chosen, 1.0
     for tolerance in (tol, 3 * dt_, 2 * dt_):
-        j, dist = _nearest(ew, a + b * ep)
-        m = dist <= tolerance
-        if m.sum() < 2:
+        xs, ys, n_rise = [], [], 0
+        for i, (w, p) in enumerate(sets):
+            j, dist = _nearest(w, a + b * p)
+            m = dist <= tolerance
+            xs.append(p[m])
+            ys.append(w[j[m]])
+            if i == 0:
+                n_rise, matched = int(m.sum()), float(m.mean())
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        if n_rise < 2:
             raise SyncError("pulse edges stopped matching while fitting the drift")
-        b, a = np.polyfit(ep[m], ew[j[m]], 1) if m.sum() >= 3 else (1.0, float(np.mean(ew[j[m]] - ep[m])))
-    resid = ew[j[m]] - (a + b * ep[m])
+        b, a = np.polyfit(x, y, 1) if x.size >= 3 else (1.0, float(np.mean(y - x)))
+    resid = y - (a + b * x)
     rms = float(np.sqrt(np.mean(resid**2)))
-    matched = float(m.mean())
     # 1 when every edge matched and the residuals are no larger than sampling alone makes
     # them (uniform within a sample: rms dt/√12); falls to 0 at residuals of a sample or more.
     floor = dt_ / np.sqrt(12.0)
     quality = matched * float(np.clip(1.0 - max(0.0, rms - floor) / (dt_ - floor), 0.0, 1.0))
     return ClockMap("pulse", float(a), float((b - 1.0) * 1e6), quality,
                     details={"edges_wheelset": int(ew.size), "edges_posture": int(ep.size),
-                             "edges_matched": int(m.sum()), "residual_rms_s": rms},
+                             "edges_matched": n_rise, "pairs_fitted": int(x.size), "residual_rms_s": rms},
                     warnings=warnings)
 
 

@@ -69,6 +69,9 @@ class Scenario(_Strict):
     gust_interval_s: float = Field(12.0, gt=0)
     gust_first_s: float = Field(12.0, ge=0)
     turbulence_intensity: float = Field(0.08, ge=0, le=0.5)
+    moment_fluctuation: float = Field(0.2, ge=0, le=0.5, description=(
+        "relative fluctuation of the rolling moment independent of the side force: the centre of "
+        "pressure moves with the gusts' yaw angle and structure"))
     deflections: bool = False
     wind_channels: bool = False
     description: str = ""
@@ -139,10 +142,10 @@ def _truth(scn: Scenario, hv: HalfVehicle, t: np.ndarray, clean: dict[str, np.nd
         "ay_wheelset_mps2": lowpass(clean["ay_wheelset_mps2"], sfreq_hz=fs, cutoff_hz=acc),
     }
     D = lowpass(clean["D"], sfreq_hz=fs, cutoff_hz=post)
-    fits = {name: least_squares(spec, filt, D) for name, spec in MODELS.items()}
-    spectra = {}
     # over the span both logs cover, as the pipeline sees it
     span = (t >= scn.artefacts.posture_offset_s) & (t <= t[-1] - 1.0)
+    fits = {name: least_squares(spec, {k: v[span] for k, v in filt.items()}, D[span]) for name, spec in MODELS.items()}
+    spectra = {}
     for key, series in (("roll", clean["roll_deg"]), ("lateral", clean["lateral_m"]), ("D", clean["D"]),
                         ("ay_bogie", clean["ay_bogie_mps2"]), ("ay_wheelset", clean["ay_wheelset_mps2"])):
         dom = dominant_frequency(amplitude_spectrum(series[span], sfreq_hz=fs), n_next=9)
@@ -195,7 +198,8 @@ def simulate_run(vehicle: Vehicle, scn: Scenario) -> SimulatedRun:
     loads = aero_loads(wind, train_speed_mps=v, aero=vehicle.aero, wind_angle_deg=scn.wind_angle_deg)
     y_t, v_t = _irregularity(t, rng, speed_mps=v, rms_m=scn.artefacts.irregularity_rms_m, sfreq_hz=fs)
     hv = HalfVehicle.build(vehicle, speed_mps=v)
-    u = np.column_stack([loads["F_y"] / 2, loads["M_x"] / 2, y_t, v_t])  # half a car-body per bogie
+    wobble = 1.0 + turbulence(t, rng, intensity=scn.moment_fluctuation, mean_ms=1.0, time_scale_s=2.0)
+    u = np.column_stack([loads["F_y"] / 2, loads["M_x"] * wobble / 2, y_t, v_t])  # half a car-body per bogie
     x, xdot = hv.simulate(u, sfreq_hz=fs)
     forces = hv.wheel_forces(x, xdot, loads["F_z"] / 2)
     g = vehicle.geometry

@@ -41,6 +41,16 @@ class SpectrumParams(_Section):
     welch_segment_s: float = Field(60.0, gt=0)
 
 
+class FitParams(_Section):
+    fit_rate_hz: float = Field(26.0, gt=0, description="the low-passed series is decimated to this rate for fitting")
+    n_peaks: int = Field(3, ge=1, description="largest maxima of |D| reported with CerrD")
+    peak_separation_s: float = Field(3.0, ge=0)
+    limit_D: float = Field(0.8, gt=0, description="overturning coefficient limit (GB 5599-85)")
+    limit_derailment: float = Field(0.8, gt=0, description="Q/P limit")
+    limit_unloading: float = Field(0.65, gt=0, description="wheel unloading rate limit (GB 5599-85)")
+    min_duration_s: float = Field(0.0, ge=0, description="shorter exceedances are not reported")
+
+
 class Params(_Section):
     """All stage parameters. Sections are named after their stage."""
 
@@ -48,3 +58,4 @@ class Params(_Section):
     sync: SyncParams = SyncParams()
     filter: FilterParams = FilterParams()
     spectrum: SpectrumParams = SpectrumParams()
+    fit: FitParams = FitParams()

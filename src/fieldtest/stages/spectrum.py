@@ -22,7 +22,7 @@ def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
     aligned, meta = read_table(ctx.store.path("sync", ALIGNED))
     fs = meta["grid_rate_hz"]
     valid = aligned["valid"].astype(bool)
-    amp, psd, spectra, warnings = {}, {}, {}, []
+    amp, psd, spectra, warnings, bridged = {}, {}, {}, [], {}
     freq = psd_freq = None
     for key, column in SIGNALS.items():
         if column not in aligned:
@@ -33,9 +33,7 @@ def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
             spectra[key] = None
             continue
         series = bridge(aligned[column], ok)
-        bridged = 1.0 - ok.mean()
-        if bridged > 0.01:
-            warnings.append(f"spectrum: {bridged:.1%} of {key} is bridged across gaps")
+        bridged[key] = 1.0 - ok.mean()
         spec = amplitude_spectrum(series, sfreq_hz=fs)
         dens = welch_psd(series, sfreq_hz=fs, segment_s=params.welch_segment_s)
         freq, psd_freq = spec.freq_hz, dens.freq_hz
@@ -47,6 +45,9 @@ def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
             spectra[key] = None
         else:
             spectra[key] = dom.to_dict()
+    worst = max(bridged.values(), default=0.0)
+    if worst > 0.01:
+        warnings.append(f"spectrum: up to {worst:.1%} of a signal is bridged across gaps ({', '.join(bridged)})")
     prov = {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}
     if freq is not None:
         write_table(ctx.store.path(NAME, "amplitude.parquet"), {"freq_hz": freq, **amp},

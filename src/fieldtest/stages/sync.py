@@ -71,7 +71,9 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
         try:
             clock = sync_by_pulse(rising_edges(t_w, lee_w["sync_V"]), rising_edges(t_p, lee_p["sync_V"]),
                                   coarse_offset_s=coarse or 0.0, search_s=params.search_s, sfreq_hz=fs,
-                                  max_drift_ppm=params.max_drift_ppm)
+                                  max_drift_ppm=params.max_drift_ppm,
+                                  falling_w=rising_edges(t_w, lee_w["sync_V"], falling=True),
+                                  falling_p=rising_edges(t_p, lee_p["sync_V"], falling=True))
         except SyncError as exc:
             errors.append(f"pulse: {exc.message}")
     if clock is None:
