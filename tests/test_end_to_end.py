@@ -8,35 +8,13 @@ import numpy as np
 import pytest
 
 from fieldtest.io.store import read_table
-from fieldtest.runner.run import process_campaign
-from fieldtest.runner.simulate import simulate_to
-from fieldtest.sim.scenario import Scenario
 
 FS = 260.0
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory):
-    root = tmp_path_factory.mktemp("e2e")
-    raw = root / "raw"
-    common = {"gaps": 3, "spikes": 4, "bias_roll_deg": 0.05, "bias_lateral_m": 0.002}
-    runs = [
-        (Scenario(run_id="PULSE", case="field", duration_s=240.0, seed=11, deflections=True,
-                  artefacts={**common, "pulse": True, "posture_offset_s": 2.2, "posture_drift_ppm": 70.0}), "csv"),
-        (Scenario(run_id="XCORR", case="A", duration_s=60.0, seed=12,
-                  artefacts={**common, "posture_offset_s": 4.1, "posture_drift_ppm": -60.0, "start_error_s": -1.3}),
-         "parquet"),
-        (Scenario(run_id="LEFT", case="B", duration_s=60.0, seed=13, leeward_side="left",
-                  artefacts={**common, "posture_offset_s": 3.3}), "csv-eu"),
-    ]
-    for scn, fmt in runs:
-        simulate_to(scn, raw, fmt=fmt)
-    out = root / "out"
-    outcomes = process_campaign(raw, out)
-    assert all(o.ok for o in outcomes), [o.errors for o in outcomes]
-    truth = {scn.run_id: json.loads((raw / "truth" / f"{scn.run_id}.json").read_text()) for scn, _ in runs}
-    results = {scn.run_id: json.loads((out / scn.run_id / "results.json").read_text()) for scn, _ in runs}
-    return out, truth, results
+def campaign(sim_campaign):
+    return sim_campaign
 
 
 def test_pulse_recovers_offset_drift_and_physical_lag(campaign):

@@ -11,6 +11,8 @@ SCHEMA = "fieldtest.results/1"
 
 #: Keys of results.json that stages fill, in the order the contract lists them.
 STAGE_KEYS = ("sync", "spectra", "fits", "analytic", "peaks", "safety")
+#: Keys only some pipelines fill (``fieldtest predict``); absent unless a stage wrote them.
+OPTIONAL_KEYS = ("prediction",)
 _EMPTY: dict[str, Any] = {"sync": None, "spectra": {}, "fits": {}, "analytic": None, "peaks": [], "safety": None}
 
 _LIBRARIES = ("numpy", "scipy", "polars", "pyarrow", "statsmodels", "pint", "pydantic", "nptdms", "asammdf")
@@ -57,7 +59,7 @@ def build_results(
     stages: dict[str, int] = {}
     for name, summary in summaries.items():
         results["warnings"].extend(summary.get("warnings", []))
-        for key in STAGE_KEYS:
+        for key in STAGE_KEYS + OPTIONAL_KEYS:
             if key in summary.get("results", {}):
                 results[key] = summary["results"][key]
         inputs.update(summary.get("inputs", {}))

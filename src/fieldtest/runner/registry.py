@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from fieldtest.stages import filter as filter_stage
-from fieldtest.stages import fit, ingest, spectrum, sync
+from fieldtest.stages import fit, ingest, predict, spectrum, sync
 from fieldtest.stages.base import Stage
 
 STAGES: tuple[Stage, ...] = (ingest.STAGE, sync.STAGE, filter_stage.STAGE, spectrum.STAGE, fit.STAGE)
 STAGE_NAMES = tuple(s.name for s in STAGES)
+
+#: `fieldtest predict`: posture-only runs.
+PREDICT_STAGES: tuple[Stage, ...] = (ingest.STAGE, predict.STAGE)
 
 
 def stage(name: str) -> Stage:

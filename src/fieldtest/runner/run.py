@@ -11,9 +11,10 @@ from fieldtest.errors import ConfigError, FieldtestError
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import find_run_dirs, load_run_config, run_id_of
 from fieldtest.io.store import RunStore, write_json
-from fieldtest.runner.registry import STAGES
-from fieldtest.stages.base import RunContext
-from fieldtest.stages.params import Params
+from fieldtest.runner.registry import PREDICT_STAGES, STAGES
+from fieldtest.stages.base import RunContext, Stage
+from fieldtest.stages.campaign import aggregate
+from fieldtest.stages.params import Params, PredictParams, PredictPipelineParams
 
 
 @dataclass
@@ -44,16 +45,17 @@ def process_run(
     out: Path,
     *,
     stages: tuple[str, ...] | None = None,
-    params: Params | None = None,
+    params: Params | PredictPipelineParams | None = None,
     vehicles_dirs: tuple[Path, ...] = (),
+    pipeline: tuple[Stage, ...] = STAGES,
 ) -> RunOutcome:
-    """Run ``stages`` (default: all) for the run folder ``run_dir`` and write its results.json.
+    """Run ``stages`` (default: all of ``pipeline``) for ``run_dir`` and write its results.json.
 
-    Never raises for a problem with the run: the problem goes into results.json as an error
-    and the run's status is ``failed``.
+    ``params`` has one section per stage, named after it. Never raises for a problem with
+    the run: the problem goes into results.json as an error and the run's status is ``failed``.
     """
     params = params or Params()
-    wanted = stages or tuple(s.name for s in STAGES)
+    wanted = stages or tuple(s.name for s in pipeline)
     t0 = time.perf_counter()
     try:
         config = load_run_config(run_dir)
@@ -67,7 +69,7 @@ def process_run(
     ctx = RunContext(run_dir=run_dir, config=config, store=store, vehicles_dirs=vehicles_dirs)
     errors: list[dict[str, str]] = []
     tb = None
-    for i, stage in enumerate(STAGES):
+    for i, stage in enumerate(pipeline):
         if stage.name not in wanted:
             continue
         store.clear_stage(stage.name)
@@ -77,7 +79,7 @@ def process_run(
         except Exception as exc:  # one bad run must never stop a batch
             errors.append(_failure(stage.name, exc))
             tb = traceback.format_exc()
-            for later in STAGES[i + 1 :]:
+            for later in pipeline[i + 1 :]:
                 store.clear_stage(later.name)  # never leave results of older inputs behind
             break
         store.write_summary(stage.name, {
@@ -88,7 +90,7 @@ def process_run(
             "warnings": output.warnings,
             "inputs": output.inputs,
         })
-    summaries = {s.name: store.read_summary(s.name) for s in STAGES if store.has_summary(s.name)}
+    summaries = {s.name: store.read_summary(s.name) for s in pipeline if store.has_summary(s.name)}
     results = build_results(store.run_id, errors=errors, summaries=summaries)
     write_json(store.results_path, results)
     return RunOutcome(
@@ -125,11 +127,12 @@ def _run_id_or_folder(run_dir: Path) -> str:
         return run_dir.name
 
 
-def process_campaign(raw: Path, out: Path, **kwargs) -> list[RunOutcome]:
-    """:func:`process_run` for every run folder under ``raw``, in order.
+def process_campaign(raw: Path, out: Path, *, campaign: bool = True, **kwargs) -> list[RunOutcome]:
+    """:func:`process_run` for every run folder under ``raw``, in order, then the campaign files.
 
     Two run folders with the same run id would overwrite each other's outputs: the second
-    is failed without being processed, and nothing of it is written.
+    is failed without being processed, and nothing of it is written. With ``campaign``,
+    ``OUT/campaign.json`` and ``OUT/coefficients.json`` are written from the runs' results.
     """
     check_out_dir(raw, out)
     outcomes = []
@@ -142,4 +145,22 @@ def process_campaign(raw: Path, out: Path, **kwargs) -> list[RunOutcome]:
             continue
         seen[run_id] = run_dir
         outcomes.append(process_run(run_dir, out, **kwargs))
+    if campaign:
+        aggregate(out, [o.run_id for o in outcomes if o.run_dir in map(str, seen.values())])
     return outcomes
+
+
+def predict_campaign(raw: Path, out: Path, *, coefficients_file: Path, warning_level: float = 0.6,
+                     limit: float = 0.8) -> list[RunOutcome]:
+    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``."""
+    import json
+
+    from fieldtest.stages.predict import check_coefficients
+
+    try:
+        doc = json.loads(coefficients_file.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"cannot be read as JSON: {exc}", file=str(coefficients_file)) from exc
+    check_coefficients(doc, file=str(coefficients_file))
+    params = PredictPipelineParams(predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
+    return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES)

@@ -11,7 +11,7 @@ from fieldtest.core.regression import fit_model
 from fieldtest.core.safety import exceedances
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.errors import SignalError, StageError
-from fieldtest.io.store import read_table, write_table
+from fieldtest.io.store import read_table, read_table_meta, write_table
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.filter import FILTERED
 from fieldtest.stages.params import FitParams
@@ -51,13 +51,20 @@ def fit_all(cols: dict[str, np.ndarray], valid: np.ndarray, *, step: int) -> tup
 
 def run(ctx: RunContext, params: FitParams) -> StageOutput:
     cols, meta = read_table(ctx.store.path("filter", FILTERED))
-    aligned, _ = read_table(ctx.store.path("sync", ALIGNED), columns=[TIME_COLUMN, *(
-        ["position_m"] if "position_m" in _names(ctx) else [])])
+    names = read_table_meta(ctx.store.path("sync", ALIGNED)).get("units", {})
+    aligned, _ = read_table(ctx.store.path("sync", ALIGNED),
+                            columns=[TIME_COLUMN, *(["position_m"] if "position_m" in names else [])])
     fs = meta["grid_rate_hz"]
     valid = cols["valid"].astype(bool)
     t = cols[TIME_COLUMN]
     step = max(1, int(round(fs / params.fit_rate_hz)))
     out = StageOutput()
+    sync = read_table_meta(ctx.store.path("sync", ALIGNED)).get("sync", {})
+    if sync.get("method") != "pulse":
+        out.warnings.append(
+            f"clocks were aligned by {sync.get('method', '?')}, not by a pulse: the coefficients absorb the lead of D "
+            "over the posture (about 0.1 s), which biases C and E when roll and lateral move together; record a "
+            "shared sync pulse on calibration runs")
     fits, warnings = fit_all(cols, valid, step=step)
     out.warnings.extend(warnings)
     if "D3" not in fits:
@@ -112,12 +119,6 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
                 {"units": {TIME_COLUMN: "s", "valid": "bool", "D": "1", **{k: "1" for k in predicted}},
                  "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}})
     return out
-
-
-def _names(ctx: RunContext) -> list[str]:
-    from fieldtest.io.store import read_table_meta
-
-    return list(read_table_meta(ctx.store.path("sync", ALIGNED)).get("units", {}))
 
 
 STAGE = Stage(

@@ -97,6 +97,8 @@ def run(ctx: RunContext, params: IngestParams) -> StageOutput:
     out = StageOutput()
     quality = {}
     for source in ctx.config.sources:
+        if params.only is not None and source not in params.only:
+            continue
         info, warnings = ingest_source(ctx, source, params)
         quality[source] = info
         out.inputs[info["file"]] = info["sha256"]

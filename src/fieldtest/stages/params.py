@@ -13,6 +13,7 @@ class IngestParams(_Section):
     nominal_rate_hz: float = Field(260.0, gt=0, description="rate both systems were set to")
     rate_tolerance: float = Field(0.01, gt=0, description="relative deviation of the measured rate that warns")
     gap_factor: float = Field(1.5, gt=1, description="a step this many times the median step is a gap")
+    only: tuple[str, ...] | None = Field(None, description="ingest only these sources (predict: posture)")
 
 
 class SyncParams(_Section):
@@ -51,6 +52,14 @@ class FitParams(_Section):
     min_duration_s: float = Field(0.0, ge=0, description="shorter exceedances are not reported")
 
 
+class PredictParams(_Section):
+    coefficients: dict = Field(description="the calibration's coefficients.json")
+    warning_level: float = Field(0.6, gt=0)
+    limit: float = Field(0.8, gt=0)
+    sync: SyncParams = SyncParams()
+    filter: FilterParams = FilterParams()
+
+
 class Params(_Section):
     """All stage parameters. Sections are named after their stage."""
 
@@ -59,3 +68,10 @@ class Params(_Section):
     filter: FilterParams = FilterParams()
     spectrum: SpectrumParams = SpectrumParams()
     fit: FitParams = FitParams()
+
+
+class PredictPipelineParams(_Section):
+    """Parameters of `fieldtest predict`: ingest, then predict."""
+
+    ingest: IngestParams = IngestParams(only=("posture",))
+    predict: PredictParams

@@ -36,7 +36,8 @@ def _start(meta: dict) -> dt.datetime | None:
     return dt.datetime.fromisoformat(meta["start"]) if meta.get("start") else None
 
 
-def _despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams) -> tuple[dict, dict[str, int]]:
+def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams) -> tuple[dict, dict[str, int]]:
+    """Hampel-despike every angle and length signal; returns the cleaned signals and spike counts."""
     out, counts = dict(posture), {}
     for name, values in posture.items():
         unit = units.get(name)
@@ -57,7 +58,7 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
     t_w, t_p = wheelset[TIME_COLUMN], posture[TIME_COLUMN]
     lee_w = indices.leeward_frame({k: v for k, v in wheelset.items() if k != TIME_COLUMN}, leeward_side)
     lee_p = indices.leeward_frame({k: v for k, v in posture.items() if k != TIME_COLUMN}, leeward_side)
-    lee_p, spikes = _despike(lee_p, p_meta["units"], params)
+    lee_p, spikes = despike(lee_p, p_meta["units"], params)
     start_w, start_p = _start(w_meta), _start(p_meta)
     warnings = []
     if start_w and start_p:

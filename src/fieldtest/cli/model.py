@@ -1,0 +1,90 @@
+"""``fieldtest coefficients`` and ``fieldtest predict``: the calibration model and monitoring."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from fieldtest.cli.common import (
+    CONTEXT_SETTINGS,
+    echo_outcomes,
+    handle_errors,
+    json_option,
+    out_option,
+    raw_argument,
+    verbose_option,
+)
+from fieldtest.cli.main import cli
+
+
+@cli.command(context_settings=CONTEXT_SETTINGS)
+@click.argument("vehicle_file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@json_option
+@verbose_option
+@handle_errors
+def coefficients(vehicle_file: Path, as_json: bool, verbose: bool) -> None:
+    """Analytic C, E, H and I of a vehicle file (METHOD.md, Eqs. 17-25).
+
+    C and I in closed form; E and H from the bogie frame's equilibrium, both in closed form
+    and by a numerical static solve, which must agree.
+
+    \b
+    Example:
+      fieldtest coefficients configs/vehicles/crh2-paper.toml --json
+    """
+    from fieldtest.core.analytic import closed_form, static_solve
+    from fieldtest.io.vehicles import load_vehicle
+
+    vehicle = load_vehicle(vehicle_file)
+    cf, ns = closed_form(vehicle), static_solve(vehicle)
+    doc = {"vehicle": vehicle.name, "file": str(vehicle_file), **cf.to_dict(),
+           "static_solve": {k: ns.to_dict()[k] for k in ("C_per_deg", "E_per_m", "H_per_ms2", "I_per_ms2")},
+           "sign_convention": "H and I as the paper's Eq. (18) prints them (inertia terms with a plus sign)"}
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+        return
+    click.echo(f"{vehicle.name} (P_st = {cf.P_st_N / 1e3:.2f} kN)")
+    for key, label in (("C_per_deg", "C  /deg"), ("E_per_m", "E  /m"), ("H_per_ms2", "H  /(m/s²)"),
+                       ("I_per_ms2", "I  /(m/s²)")):
+        click.echo(f"  {label:<11} {getattr(cf, key):10.5g}   (static solve {getattr(ns, key):10.5g})")
+
+
+@cli.command(context_settings=CONTEXT_SETTINGS)
+@raw_argument
+@click.option("--coefficients", "coefficients_file", required=True,
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="coefficients.json written by `fieldtest run` for the calibration campaign.")
+@out_option
+@click.option("--warning-level", type=float, default=0.6, show_default=True, help="|D̂| that raises a warning.")
+@click.option("--limit", type=float, default=0.8, show_default=True, help="|D̂| limit.")
+@json_option
+@verbose_option
+@handle_errors
+def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float, limit: float, as_json: bool,
+            verbose: bool) -> None:
+    """Estimate D from posture alone, for every run folder under RAW.
+
+    Applies calibrated coefficients to the posture log (roll and lateral), low-passed as in
+    calibration, with a prediction interval from the calibration residuals, and flags
+    stretches where |D̂| exceeds the warning level and the limit. Each run writes
+    OUT/<run_id>/results.json and OUT/<run_id>/predict/predicted.parquet. Times are seconds on
+    the posture clock. A wheelset source, if present, is ignored.
+
+    \b
+    Example:
+      fieldtest predict data/service --coefficients reports/sample/coefficients.json --out reports/service
+    """
+    from fieldtest.runner.run import predict_campaign
+
+    try:
+        outcomes = predict_campaign(raw, out, coefficients_file=coefficients_file, warning_level=warning_level,
+                                    limit=limit)
+    except Exception as exc:
+        from fieldtest.errors import ConfigError
+
+        if isinstance(exc, ConfigError):
+            raise click.UsageError(str(exc)) from exc
+        raise
+    echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

@@ -1,0 +1,117 @@
+"""Campaign level: the per-run coefficient table, pooled coefficients, agreement, coefficients.json."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fieldtest import __version__
+from fieldtest.core.models import MODELS
+from fieldtest.core.pooling import pool
+from fieldtest.io.store import read_table, write_json
+from fieldtest.stages.filter import FILTERED
+
+CAMPAIGN_FILE = "campaign.json"
+COEFFICIENTS_FILE = "coefficients.json"
+COEFFICIENTS_SCHEMA = "fieldtest.coefficients/1"
+
+
+def _row(results: dict) -> dict:
+    fits = results.get("fits") or {}
+    return {
+        "run_id": results["run_id"],
+        "status": results["status"],
+        "error": results["errors"][0]["message"] if results["errors"] else None,
+        "sync": results.get("sync"),
+        "dominant_hz": {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()},
+        "fits": {name: {k: v for k, v in fit.items() if k in (*MODELS[name].names, "ci95", "se_hac", "r2", "rmse",
+                                                              "n", "n_eff")}
+                 for name, fit in fits.items()},
+        "D_max": (results.get("safety") or {}).get("D_max"),
+        "exceedances": len((results.get("safety") or {}).get("exceedances", [])),
+    }
+
+
+def aggregate(out: Path, run_ids: list[str]) -> dict:
+    """Write ``OUT/campaign.json`` and, when any run was fitted, ``OUT/coefficients.json``.
+
+    The pooled coefficients of each model are the random-effects combination of the runs
+    that fitted it (:func:`fieldtest.core.pooling.pool`). When any run's clocks were fixed
+    by a sync pulse, only such runs are pooled: signal-based sync absorbs the lead of D over
+    the posture and biases C and E (docs/model.md). Runs agree when Cochran's Q finds no
+    difference in the slopes (C, E, H, I); j is not tested, since it carries each run's
+    posture zero offsets. The prediction interval of
+    coefficients.json is the 2.5–97.5 % range of the residuals that the pooled D3 leaves on
+    every calibration run's valid samples.
+    """
+    results = {}
+    for run_id in run_ids:
+        path = out / run_id / "results.json"
+        if path.is_file():
+            results[run_id] = json.loads(path.read_text(encoding="utf-8"))
+    rows = [_row(r) for r in results.values()]
+    fitted = [r for r in results.values() if r["status"] == "ok" and r.get("fits")]
+    pulsed = [r for r in fitted if (r.get("sync") or {}).get("method") == "pulse"]
+    ok = pulsed or fitted
+    excluded = {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; pulse-synced runs are pooled"
+                for r in fitted if r not in ok}
+    pooled = {}
+    for name, spec in MODELS.items():
+        runs = [r for r in ok if name in r["fits"]]
+        if not runs:
+            continue
+        pooled[name] = {"runs": [r["run_id"] for r in runs]}
+        for coef in spec.names:
+            est = np.array([r["fits"][name][coef] for r in runs])
+            se = np.array([r["fits"][name]["se_hac"][coef] for r in runs])
+            pooled[name][coef] = pool(est, se)
+    agree = {name: all(c["agree"] is not False for k, c in p.items() if k not in ("runs", "j"))
+             for name, p in pooled.items()}
+    doc = {
+        "schema": "fieldtest.campaign/1",
+        "generated": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "fieldtest_version": __version__,
+        "runs": rows,
+        "pooled": pooled,
+        "runs_agree": agree,
+        "excluded_from_pooling": excluded,
+        "sync_methods": sorted({(r.get("sync") or {}).get("method", "none") for r in ok}),
+    }
+    write_json(out / CAMPAIGN_FILE, doc)
+    if "D3" in pooled:
+        write_json(out / COEFFICIENTS_FILE, coefficients_doc(out, pooled["D3"], agree["D3"], ok))
+    return doc
+
+
+def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict:
+    """coefficients.json: what `fieldtest predict` needs, and where it came from."""
+    spec = MODELS["D3"]
+    coef = {k: d3[k]["estimate"] for k in spec.names}
+    residuals = []
+    for r in runs:
+        cols, _ = read_table(out / r["run_id"] / "filter" / FILTERED, columns=["valid", "D", *spec.regressors])
+        ok = cols["valid"].astype(bool) & np.isfinite(cols["D"])
+        residuals.append(cols["D"][ok] - spec.predict({k: cols[k][ok] for k in spec.regressors}, coef))
+    res = np.concatenate(residuals)
+    return {
+        "schema": COEFFICIENTS_SCHEMA,
+        "model": "D3",
+        **coef,
+        "ci95": {k: d3[k]["ci95"] for k in spec.names},
+        "prediction_interval": {"q025": float(np.quantile(res, 0.025)), "q975": float(np.quantile(res, 0.975))},
+        "residual_sd": float(np.std(res)),
+        "runs_agree": agree,
+        "filter": {"cutoff_hz": _cutoff(runs)},
+        "calibration_runs": [r["run_id"] for r in runs],
+        "provenance": {"fieldtest_version": __version__,
+                       "generated": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")},
+    }
+
+
+def _cutoff(runs: list[dict]) -> float:
+    values = {r["provenance"]["params"].get("filter", {}).get("cutoff_hz") for r in runs}
+    values.discard(None)
+    return float(values.pop()) if len(values) == 1 else 2.0

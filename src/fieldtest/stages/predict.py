@@ -1,0 +1,94 @@
+"""Predict: D estimated from posture alone with calibrated coefficients (monitoring)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldtest.core import indices
+from fieldtest.core.clean import resample, uniform_grid
+from fieldtest.core.dsp import lowpass_valid
+from fieldtest.core.models import MODELS
+from fieldtest.core.safety import exceedances
+from fieldtest.core.signals import TIME_COLUMN
+from fieldtest.errors import ConfigError
+from fieldtest.io.store import read_table, write_table
+from fieldtest.stages.base import RunContext, Stage, StageOutput
+from fieldtest.stages.campaign import COEFFICIENTS_SCHEMA
+from fieldtest.stages.params import PredictParams
+from fieldtest.stages.sync import despike
+
+NAME, VERSION = "predict", 1
+PREDICTED = "predicted.parquet"
+
+
+def check_coefficients(doc: dict, *, file: str) -> dict:
+    """The coefficients of a coefficients.json, or a ConfigError that says what is missing."""
+    if doc.get("schema") != COEFFICIENTS_SCHEMA:
+        raise ConfigError(f"is not a fieldtest coefficients file (schema {doc.get('schema')!r}, "
+                          f"expected {COEFFICIENTS_SCHEMA!r})", file=file)
+    spec = MODELS[doc.get("model", "D3")]
+    missing = [k for k in spec.names if not isinstance(doc.get(k), int | float)]
+    if missing or "prediction_interval" not in doc:
+        raise ConfigError(f"lacks {', '.join(missing) or 'prediction_interval'}", file=file)
+    return {k: float(doc[k]) for k in spec.names}
+
+
+def run(ctx: RunContext, params: PredictParams) -> StageOutput:
+    doc = params.coefficients
+    spec = MODELS[doc.get("model", "D3")]
+    coef = check_coefficients(doc, file="coefficients")
+    posture, meta = read_table(ctx.store.path("ingest", "posture.parquet"))
+    t = posture[TIME_COLUMN]
+    lee = indices.leeward_frame({k: v for k, v in posture.items() if k != TIME_COLUMN}, ctx.config.leeward_side)
+    lee, spikes = despike(lee, meta["units"], params.sync)
+    fs = params.sync.grid_rate_hz
+    grid = uniform_grid(t[0], t[-1], sfreq_hz=fs)
+    cols, valid = resample(t, {k: lee[k] for k in spec.regressors}, grid,
+                           max_gap_s=(params.sync.max_gap_samples + 1.5) / fs)
+    cutoff = doc.get("filter", {}).get("cutoff_hz", params.filter.cutoff_hz)
+    filt = {}
+    for name in spec.regressors:
+        filt[name], ok = lowpass_valid(cols[name], valid, sfreq_hz=fs, cutoff_hz=cutoff, order=params.filter.order,
+                                       edge_s=params.filter.edge_s)
+        valid = valid & ok
+    D_hat = np.where(valid, spec.predict(filt, coef), np.nan)
+    pi = doc["prediction_interval"]
+    lo, hi = D_hat + pi["q025"], D_hat + pi["q975"]
+    warn = exceedances("D_hat", grid, D_hat, limit=params.warning_level, valid=valid)
+    over = exceedances("D_hat", grid, D_hat, limit=params.limit, valid=valid)
+    out = StageOutput()
+    if spikes:
+        out.warnings.append("posture: removed " + ", ".join(f"{n} spike(s) in {k}" for k, n in spikes.items()))
+    if over:
+        out.warnings.append(f"|D̂| exceeds the limit {params.limit:g} in {len(over)} stretch(es)")
+    write_table(ctx.store.path(NAME, PREDICTED),
+                {TIME_COLUMN: grid, "valid": valid, **filt, "D_hat": D_hat, "D_hat_lo": lo, "D_hat_hi": hi},
+                {"units": {TIME_COLUMN: "s", "valid": "bool", **{k: meta["units"].get(k, "") for k in filt},
+                           "D_hat": "1", "D_hat_lo": "1", "D_hat_hi": "1"},
+                 "clock": "posture",
+                 "provenance": {"stage": NAME, "stage_version": VERSION,
+                                "params": params.model_dump(exclude={"coefficients"}), "coefficients": coef}})
+    finite = np.abs(D_hat[valid])
+    out.results["prediction"] = {
+        "model": spec.name,
+        "coefficients": coef,
+        "prediction_interval": pi,
+        "clock": "posture",
+        "D_hat_max": float(finite.max()) if finite.size else None,
+        "warning_level": params.warning_level,
+        "limit": params.limit,
+        "warnings": [e.to_dict() for e in warn],
+        "exceedances": [e.to_dict() for e in over],
+        "valid_fraction": float(valid.mean()),
+    }
+    return out
+
+
+STAGE = Stage(
+    name=NAME,
+    version=VERSION,
+    reads=("ingest/posture.parquet",),
+    writes=(f"{NAME}/{PREDICTED}",),
+    func=run,
+    description="D̂ = C·θ + E·y + j from posture alone, with a prediction interval and exceedances",
+)

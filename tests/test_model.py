@@ -1,0 +1,226 @@
+"""The calibration model: fits against simulated truth, honest intervals, CerrD, analytic
+coefficients, campaign pooling and monitoring."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tomllib
+
+import numpy as np
+import pytest
+import tomli_w
+from click.testing import CliRunner
+
+from fieldtest.cli.main import cli
+from fieldtest.core.analytic import closed_form, static_solve
+from fieldtest.core.models import MODELS
+from fieldtest.core.regression import effective_n, fit_model, hac_lag
+from fieldtest.core.safety import exceedances
+from fieldtest.io.vehicles import DEFAULT_DIR, load_vehicle
+
+PULSED = ["PULSE", "CALA", "CALB"]
+
+
+# --- analytic coefficients --------------------------------------------------------------
+
+
+def test_paper_vehicle_reproduces_the_papers_C_and_I():
+    result = CliRunner().invoke(cli, ["coefficients", str(DEFAULT_DIR / "crh2-paper.toml"), "--json"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.output)
+    assert doc["C_per_deg"] == pytest.approx(0.1694, rel=0.01)
+    assert doc["I_per_ms2"] == pytest.approx(0.0297, rel=0.02)
+
+
+@pytest.mark.parametrize("name", ["crh2-paper", "crh380a", "manchester-benchmark"])
+def test_closed_form_and_static_solve_agree(name):
+    v = load_vehicle(DEFAULT_DIR / f"{name}.toml")
+    a, b = closed_form(v), static_solve(v)
+    for key in ("C_per_deg", "E_per_m", "H_per_ms2", "I_per_ms2", "A", "B"):
+        assert getattr(a, key) == pytest.approx(getattr(b, key), rel=1e-10), key
+
+
+def test_coefficients_text_output():
+    result = CliRunner().invoke(cli, ["coefficients", str(DEFAULT_DIR / "crh380a.toml")])
+    assert result.exit_code == 0
+    assert "P_st = 109.34 kN" in result.output and "static solve" in result.output
+
+
+# --- statistics on known processes ------------------------------------------------------
+
+
+def _ar1(n, phi, rng):
+    e = rng.standard_normal(n)
+    x = np.empty(n)
+    x[0] = e[0]
+    for i in range(1, n):
+        x[i] = phi * x[i - 1] + e[i] * np.sqrt(1 - phi * phi)
+    return x
+
+
+def test_effective_n_of_white_and_ar1_noise():
+    rng = np.random.default_rng(0)
+    white = rng.standard_normal(20_000)
+    assert effective_n(white, hac_lag(white)) == pytest.approx(20_000, rel=0.1)
+    ar = _ar1(20_000, 0.9, rng)
+    theory = 20_000 * (1 - 0.9) / (1 + 0.9)
+    assert effective_n(ar, hac_lag(ar)) == pytest.approx(theory, rel=0.35)
+
+
+def test_hac_intervals_cover_and_ols_ones_do_not():
+    """Autocorrelated regressors and errors: the HAC interval is honest, the OLS one too narrow."""
+    rng = np.random.default_rng(1)
+    covered_hac = covered_ols = 0
+    trials = 60
+    for _ in range(trials):
+        n = 3000
+        cols = {"roll_deg": _ar1(n, 0.98, rng), "lateral_m": 0.02 * _ar1(n, 0.98, rng)}
+        D = 0.13 * cols["roll_deg"] + 1.8 * cols["lateral_m"] + 0.01 + 0.01 * _ar1(n, 0.98, rng)
+        fit = fit_model(MODELS["D3"], cols, D)
+        lo, hi = fit.ci95["C_per_deg"]
+        covered_hac += lo <= 0.13 <= hi
+        lo, hi = fit.ci95_ols["C_per_deg"]
+        covered_ols += lo <= 0.13 <= hi
+    assert covered_hac / trials > 0.8
+    assert covered_ols / trials < 0.6
+
+
+def test_exceedance_events():
+    t = np.arange(0, 10, 0.01)
+    D = np.where((t > 2) & (t < 2.5), 0.9, 0.1) + np.where((t > 6) & (t < 6.05), -0.95, 0.0)
+    events = exceedances("D", t, D, limit=0.8, position_m=1000 + 50 * t)
+    assert [(round(e.start_s, 2), round(e.end_s, 2), e.max) for e in events] == [(2.01, 2.49, 0.9), (6.01, 6.04, -0.85)]
+    assert events[0].position_m == pytest.approx(1000 + 50 * 2.01)
+    assert len(exceedances("D", t, D, limit=0.8, min_duration_s=0.1)) == 1
+
+
+# --- simulated runs with known truth ----------------------------------------------------
+
+
+@pytest.mark.parametrize("run", PULSED)
+def test_D3_recovers_the_clean_signal_truth(sim_campaign, run):
+    _, truth, results = sim_campaign
+    fit, want = results[run]["fits"]["D3"], truth[run]["fits_clean"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        assert fit[key] == pytest.approx(want[key], rel=0.05), key
+        lo, hi = fit["ci95"][key]
+        assert lo <= want[key] <= hi, key
+
+
+@pytest.mark.parametrize("run", PULSED)
+def test_hac_intervals_are_wider_than_ols(sim_campaign, run):
+    fit = sim_campaign[2][run]["fits"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        hac = np.diff(fit["ci95"][key])[0]
+        ols = np.diff(fit["ci95_ols"][key])[0]
+        assert hac > 2 * ols, key
+    assert fit["n_eff"] < fit["n"] / 3
+
+
+@pytest.mark.parametrize("run", PULSED)
+def test_cerr_at_the_peaks_matches_the_truth(sim_campaign, run):
+    _, truth, results = sim_campaign
+    got = results[run]["peaks"]
+    assert len(got) == 3
+    for peak in got:
+        # the same peak in the truth: the nearest in time (clocks differ by a sample at most)
+        twin = min(truth[run]["peaks"], key=lambda p: abs(p["time_s"] - peak["time_s"]))
+        if abs(twin["time_s"] - peak["time_s"]) > 0.5:
+            continue  # the truth ranks another maximum third; nothing to compare
+        assert peak["D"] == pytest.approx(twin["D"], abs=0.02)
+        assert abs(peak["cerr_D3"] - twin["cerr_D3"]) < 0.03
+
+
+def test_case_b_gives_the_same_C_and_E_as_case_a(sim_campaign):
+    results = sim_campaign[2]
+    a, b = results["CALA"]["fits"]["D3"], results["CALB"]["fits"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        se = np.hypot(a["se_hac"][key], b["se_hac"][key])
+        assert abs(a[key] - b[key]) < 1.96 * se, key
+        assert a["ci95"][key][0] <= b[key] <= a["ci95"][key][1] or b["ci95"][key][0] <= a[key] <= b["ci95"][key][1]
+
+
+def test_models_without_their_signals_are_skipped(tmp_path):
+    from synth import write_simple_run
+
+    from fieldtest.runner.run import process_run
+
+    run = write_simple_run(tmp_path / "raw" / "R1", "csv", duration_s=60.0)
+    outcome = process_run(run, tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    results = json.loads((tmp_path / "out" / "R1" / "results.json").read_text())
+    assert set(results["fits"]) == {"D3"}
+    assert any("D2 skipped: no ay_bogie_mps2" in w for w in results["warnings"])
+    assert results["fits"]["D3"]["C_per_deg"] == pytest.approx(0.13, rel=0.01)
+    assert results["fits"]["D3"]["E_per_m"] == pytest.approx(1.8, rel=0.05)
+    assert results["analytic"]["C_per_deg"] == pytest.approx(0.1692, rel=1e-3)  # run.toml names crh2-paper
+
+
+def test_xcorr_runs_warn_that_their_coefficients_absorb_the_lead(sim_campaign):
+    results = sim_campaign[2]
+    assert any("not by a pulse" in w for w in results["XCORR"]["warnings"])
+    assert not any("not by a pulse" in w for w in results["PULSE"]["warnings"])
+
+
+# --- campaign and monitoring ------------------------------------------------------------
+
+
+def test_campaign_pools_pulse_synced_runs(sim_campaign):
+    out, _, results = sim_campaign
+    doc = json.loads((out / "campaign.json").read_text())
+    assert [r["run_id"] for r in doc["runs"]] == sorted(results)
+    assert doc["pooled"]["D3"]["runs"] == sorted(PULSED)
+    assert set(doc["excluded_from_pooling"]) == {"XCORR", "LEFT"}
+    c = doc["pooled"]["D3"]["C_per_deg"]
+    assert c["ci95"][0] < c["estimate"] < c["ci95"][1]
+    assert isinstance(doc["runs_agree"]["D3"], bool)
+    coef = json.loads((out / "coefficients.json").read_text())
+    assert coef["schema"] == "fieldtest.coefficients/1"
+    assert coef["C_per_deg"] == c["estimate"]
+    assert coef["prediction_interval"]["q025"] < 0 < coef["prediction_interval"]["q975"]
+
+
+def test_predict_flags_the_same_exceedances_as_the_wheelset(sim_campaign, tmp_path):
+    out, truth, results = sim_campaign
+    raw = out.parent / "raw"
+    service = tmp_path / "service" / "PULSE"
+    shutil.copytree(raw / "PULSE", service)
+    doc = tomllib.loads((service / "run.toml").read_text())
+    (service / doc["sources"]["wheelset"]["file"]).unlink()
+    del doc["sources"]["wheelset"]  # a service train: posture only
+    (service / "run.toml").write_text(tomli_w.dumps(doc))
+    level = round(0.8 * results["PULSE"]["safety"]["D_max"], 2)  # a level this run crosses several times
+    result = CliRunner().invoke(cli, ["predict", str(service.parent), "--coefficients", str(out / "coefficients.json"),
+                                      "--out", str(tmp_path / "pred"), "--limit", str(level)])
+    assert result.exit_code == 0, result.output
+    pred = json.loads((tmp_path / "pred" / "PULSE" / "results.json").read_text())["prediction"]
+    sync = results["PULSE"]["sync"]
+    to_w = lambda t: sync["offset_s"] + (1 + sync["drift_ppm"] * 1e-6) * t  # noqa: E731
+    flagged = [(to_w(e["start_s"]), to_w(e["end_s"]), abs(e["max"])) for e in pred["exceedances"]]
+    # the wheelset-based events at the same level, from the calibration run's filtered D
+    from fieldtest.io.store import read_table
+
+    cols, _ = read_table(out / "PULSE" / "filter" / "filtered.parquet")
+    measured = [(e.start_s, e.end_s, abs(e.max)) for e in exceedances(
+        "D", cols["time_s"], cols["D"], limit=level, valid=cols["valid"].astype(bool))]
+    # An event whose peak grazes the level by less than the prediction interval may be seen
+    # by one and not the other; every clear event must be in both, its edges within a second.
+    pi = pred["prediction_interval"]
+    clear = level + max(abs(pi["q025"]), abs(pi["q975"]))
+    assert sum(m > clear for *_, m in measured) >= 2
+    for mine, theirs in ((measured, flagged), (flagged, measured)):
+        for a, b, peak in mine:
+            if peak > clear:
+                assert any(abs(a - c) < 1.0 and abs(b - d) < 1.0 for c, d, _ in theirs), (a, b, theirs)
+
+
+def test_predict_rejects_a_file_that_is_not_coefficients(tmp_path):
+    from synth import write_simple_run
+
+    run = write_simple_run(tmp_path / "raw" / "R1", "csv", duration_s=10.0)
+    bad = tmp_path / "c.json"
+    bad.write_text('{"schema": "something/else"}')
+    result = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(bad), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert "is not a fieldtest coefficients file" in result.output
