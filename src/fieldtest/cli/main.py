@@ -91,4 +91,5 @@ def main() -> None:
 
 # Command groups in their own modules register themselves on import.
 from fieldtest.cli import model as _model  # noqa: E402,F401
+from fieldtest.cli import report as _report  # noqa: E402,F401
 from fieldtest.cli import sim as _sim  # noqa: E402,F401

@@ -98,7 +98,7 @@ def cwc(vehicle: str, limit: float, speeds_kmh: str, wind_angle_deg: float, out:
 
     from fieldtest.io.store import write_bytes, write_json
     from fieldtest.io.vehicles import load_vehicle, resolve_vehicle
-    from fieldtest.report.figures import cwc_figure, to_bytes
+    from fieldtest.report.figures import cwc_figure
     from fieldtest.sim.cwc import characteristic_wind_curve
 
     try:
@@ -117,7 +117,7 @@ def cwc(vehicle: str, limit: float, speeds_kmh: str, wind_angle_deg: float, out:
         for r in rows)
     write_bytes(out / "cwc.csv", csv.encode())
     write_json(out / "cwc.json", doc)
-    write_bytes(out / "cwc.svg", to_bytes(cwc_figure(points, vehicle_name=veh.name, limit=limit), "svg"))
+    write_bytes(out / "cwc.svg", cwc_figure(points, vehicle_name=veh.name, limit=limit).encode("utf-8"))
     if as_json:
         click.echo(json.dumps(doc, indent=2))
     else:

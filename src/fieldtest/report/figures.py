@@ -1,33 +1,206 @@
-"""Figures, drawn with matplotlib's object API on the Agg backend (no display, thread-safe)."""
+"""Figures for the reports, drawn with matplotlib's object API (no pyplot, no display).
+
+Every figure is returned as SVG text: vector in the HTML and in the PDF, and deterministic
+(fixed hash salt, no date). Text stays text (matplotlib escapes it), so it is small, sharp
+and searchable. Long records are drawn through min/max envelopes, which keep every peak;
+only the thousands of markers of a scatter plot are rasterised, inside the vector figure.
+"""
 
 from __future__ import annotations
 
 import io
 
+import numpy as np
 
-def _figure(width_in: float = 7.0, height_in: float = 3.2):
+from fieldtest.core.envelope import minmax_envelope
+
+WIDTH_IN = 7.2
+COLORS = {"D": "#1f3b73", "roll": "#b5441b", "lateral": "#2a7f62", "D3": "#e08a00", "D2": "#7a4fbf",
+          "D1": "#4aa3c9", "limit": "#c0392b", "QP": "#6b6b6b"}
+
+
+def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = False):
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), layout="constrained")
-    return fig, fig.add_subplot()
+    fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
+    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3, linewidth=0.5)
+        ax.tick_params(labelsize=8)
+    return fig, axes
 
 
-def to_bytes(fig, fmt: str = "svg") -> bytes:
-    """Render a figure to SVG (vector, deterministic) or PNG bytes."""
-    buf = io.BytesIO()
-    metadata = {"Date": None} if fmt == "svg" else {}
-    fig.savefig(buf, format=fmt, metadata=metadata, dpi=150)
-    return buf.getvalue()
+def to_svg(fig) -> str:
+    """Render to SVG text, deterministically."""
+    import matplotlib
+
+    buf = io.StringIO()
+    with matplotlib.rc_context({"svg.hashsalt": "fieldtest", "svg.fonttype": "none", "font.size": 9,
+                                "font.family": "DejaVu Sans", "savefig.dpi": 200}):
+        fig.savefig(buf, format="svg", metadata={"Date": None})
+    text = buf.getvalue()
+    return text[text.index("<svg"):]  # drop the XML prologue and doctype: the SVG goes inline
 
 
-def cwc_figure(points, *, vehicle_name: str, limit: float):
+ENVELOPE_BINS = 800  # a 7.2 in figure is about 1,000 px wide at print resolution
+
+
+def _line(ax, t, x, **kw):
+    tt, xx = minmax_envelope(t, x, n_bins=ENVELOPE_BINS)
+    ax.plot(tt, xx, linewidth=0.7, **kw)
+
+
+def alignment(before: dict, after: dict, *, center_s: float, half_width_s: float = 8.0) -> str:
+    """D and roll around ``center_s``: on their own clocks, then on the common grid after sync."""
+    fig, axes = _figure(3.0, 2, 1)
+    for ax, data, title in ((axes[0, 0], before, "before: each on its own clock"),
+                            (axes[1, 0], after, "after: posture mapped onto the wheelset clock")):
+        for key, label in (("D", "D"), ("roll", "roll")):
+            t, x = data[f"t_{key}"], data[key]
+            win = (t >= center_s - half_width_s) & (t <= center_s + half_width_s)
+            if win.sum() < 2:
+                continue
+            xs = x[win]
+            ax.plot(t[win], (xs - np.nanmean(xs)) / (np.nanstd(xs) or 1.0), linewidth=0.9, color=COLORS[key],
+                    label=label)
+        ax.set_title(title, fontsize=9, loc="left")
+        ax.set_ylabel("normalised", fontsize=8)
+        ax.set_xlim(center_s - half_width_s, center_s + half_width_s)
+    axes[1, 0].set_xlabel("time (s)", fontsize=8)
+    axes[0, 0].legend(fontsize=7, loc="upper right", ncols=2)
+    return to_svg(fig)
+
+
+def time_histories(t: np.ndarray, series: dict[str, np.ndarray], *, limit_D: float, limit_QP: float) -> str:
+    """Roll, lateral, D with ±limit, and Q/P when present (the paper's Figs. 5, 14, 21)."""
+    panels = [("roll", "roll (deg)"), ("lateral", "lateral (mm)"), ("D", "D")]
+    if "QP" in series:
+        panels.append(("QP", "Q/P"))
+    fig, axes = _figure(1.5 * len(panels) + 0.4, len(panels), 1, sharex=True)
+    for ax, (key, label) in zip(axes[:, 0], panels, strict=True):
+        y = series[key] * (1000.0 if key == "lateral" else 1.0)
+        _line(ax, t, y, color=COLORS[key])
+        ax.set_ylabel(label, fontsize=8)
+        limit = {"D": limit_D, "QP": limit_QP}.get(key)
+        if limit is not None:
+            for sign in (1, -1) if key == "D" else (1,):
+                ax.axhline(sign * limit, color=COLORS["limit"], linewidth=0.8, linestyle="--")
+    axes[-1, 0].set_xlabel("time on the wheelset clock (s)", fontsize=8)
+    return to_svg(fig)
+
+
+def spectra(freq: np.ndarray, amps: dict[str, np.ndarray], dominant: dict[str, float | None], units: dict[str, str],
+            *, fmax_hz: float = 6.0) -> str:
+    """Amplitude spectra with the dominant frequency marked (Figs. 6, 16, 17)."""
+    keys = list(amps)
+    ncols = 2
+    nrows = (len(keys) + 1) // 2
+    fig, axes = _figure(1.7 * nrows + 0.3, nrows, ncols)
+    band = freq <= fmax_hz
+    for ax, key in zip(axes.flat, keys, strict=False):
+        ax.plot(freq[band], amps[key][band], color=COLORS.get(key, "#333333"), linewidth=0.8)
+        f0 = dominant.get(key)
+        if f0 is not None:
+            ax.axvline(f0, color=COLORS["limit"], linewidth=0.8, linestyle=":")
+            ax.annotate(f"{f0:.3f} Hz", (f0, 0.92), xycoords=("data", "axes fraction"), fontsize=7,
+                        xytext=(3, 0), textcoords="offset points", color=COLORS["limit"])
+        ax.set_title(f"{key} ({units.get(key, '')})", fontsize=8, loc="left")
+    for ax in list(axes.flat)[len(keys):]:
+        ax.set_visible(False)
+    for ax in axes[-1, :]:
+        ax.set_xlabel("frequency (Hz)", fontsize=8)
+    return to_svg(fig)
+
+
+def fit_overlay(t: np.ndarray, D: np.ndarray, predictions: dict[str, np.ndarray], *, zoom_s: float = 5.0) -> str:
+    """Measured D overlaid with D1, D2 and D3 (Figs. 18, 22), whole run and around the largest |D|."""
+    fig, axes = _figure(4.4, 2, 1)
+    center = float(t[int(np.nanargmax(np.abs(D)))]) if np.isfinite(D).any() else float(t[0])
+    for ax, zoom in ((axes[0, 0], False), (axes[1, 0], True)):
+        sel = (t >= center - zoom_s) & (t <= center + zoom_s) if zoom else slice(None)
+        draw = (lambda a, tt, y, **kw: a.plot(tt, y, linewidth=0.9, **kw)) if zoom else _line  # noqa: E731
+        draw(ax, t[sel], D[sel], color=COLORS["D"], label="measured D")
+        for name in ("D3", "D2", "D1"):
+            if name in predictions:
+                draw(ax, t[sel], predictions[name][sel], color=COLORS[name], label=name, alpha=0.85)
+        ax.set_ylabel("D", fontsize=8)
+    axes[1, 0].set_xlabel("time on the wheelset clock (s)", fontsize=8)
+    axes[0, 0].legend(fontsize=7, ncols=4, loc="upper right")
+    return to_svg(fig)
+
+
+def scatter_and_residuals(t: np.ndarray, D: np.ndarray, D3: np.ndarray, *, max_points: int = 3000) -> str:
+    """D against D3, and the residual D − D3 against time."""
+    fig, axes = _figure(2.8, 1, 2)
+    ok = np.isfinite(D) & np.isfinite(D3)
+    idx = np.flatnonzero(ok)
+    idx = idx[:: max(1, idx.size // max_points)]
+    ax = axes[0, 0]
+    ax.plot(D3[idx], D[idx], ".", markersize=1.5, color=COLORS["D"], alpha=0.5, rasterized=True)
+    lo, hi = np.nanmin(D[ok]), np.nanmax(D[ok])
+    ax.plot([lo, hi], [lo, hi], color=COLORS["limit"], linewidth=0.8)
+    ax.set_xlabel("D3", fontsize=8)
+    ax.set_ylabel("measured D", fontsize=8)
+    ax.set_title("D against D3", fontsize=8, loc="left")
+    ax = axes[0, 1]
+    _line(ax, t, np.where(ok, D - D3, np.nan), color="#444444")
+    ax.set_xlabel("time (s)", fontsize=8)
+    ax.set_ylabel("D − D3", fontsize=8)
+    ax.set_title("residuals", fontsize=8, loc="left")
+    return to_svg(fig)
+
+
+def cerr_bars(peaks: list[dict], models: list[str]) -> str:
+    """CerrD of each model at each peak (Fig. 19)."""
+    fig, axes = _figure(2.4)
+    ax = axes[0, 0]
+    width = 0.8 / max(1, len(models))
+    x = np.arange(len(peaks))
+    for k, name in enumerate(models):
+        vals = [p.get(f"cerr_{name}", np.nan) for p in peaks]
+        ax.bar(x + (k - (len(models) - 1) / 2) * width, vals, width, label=name, color=COLORS[name])
+    ax.axhline(0, color="#333333", linewidth=0.6)
+    ax.set_xticks(x, [f"P{i + 1}\n{p['time_s']:.1f} s" for i, p in enumerate(peaks)], fontsize=7)
+    ax.set_ylabel("CerrD", fontsize=8)
+    ax.legend(fontsize=7, ncols=3)
+    return to_svg(fig)
+
+
+def campaign_coefficients(rows: list[dict], pooled: dict | None) -> str:
+    """Each run's C and E with its 95 % interval, and the pooled value as a band."""
+    from matplotlib.ticker import MaxNLocator
+
+    fig, axes = _figure(2.6, 1, 2)
+    for ax, key, label in ((axes[0, 0], "C_per_deg", "C (1/deg)"), (axes[0, 1], "E_per_m", "E (1/m)")):
+        names, est, lo, hi = [], [], [], []
+        for r in rows:
+            fit = (r.get("fits") or {}).get("D3")
+            if fit:
+                names.append(r["run_id"])
+                est.append(fit[key])
+                lo.append(fit[key] - fit["ci95"][key][0])
+                hi.append(fit["ci95"][key][1] - fit[key])
+        y = np.arange(len(names))
+        ax.errorbar(est, y, xerr=[lo, hi], fmt="o", color=COLORS["D"], markersize=4, capsize=3)
+        if pooled and key in pooled:
+            p = pooled[key]
+            ax.axvspan(p["ci95"][0], p["ci95"][1], color=COLORS["D3"], alpha=0.2)
+            ax.axvline(p["estimate"], color=COLORS["D3"], linewidth=1.0)
+        ax.set_yticks(y, names, fontsize=7)
+        ax.set_xlabel(label, fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.invert_yaxis()
+    return to_svg(fig)
+
+
+def cwc_figure(points, *, vehicle_name: str, limit: float) -> str:
     """Critical wind speed against train speed."""
-    fig, ax = _figure(6.5, 3.6)
+    fig, axes = _figure(3.4)
+    ax = axes[0, 0]
     xs = [p.train_speed_kmh for p in points if p.critical_wind_ms is not None]
     ys = [p.critical_wind_ms for p in points if p.critical_wind_ms is not None]
-    ax.plot(xs, ys, "o-", color="C0")
-    ax.set_xlabel("train speed (km/h)")
-    ax.set_ylabel("critical gust speed (m/s)")
-    ax.set_title(f"Characteristic wind curve, {vehicle_name}, |D| = {limit:g}")
-    ax.grid(True, alpha=0.3)
-    return fig
+    ax.plot(xs, ys, "o-", color=COLORS["D"])
+    ax.set_xlabel("train speed (km/h)", fontsize=8)
+    ax.set_ylabel("critical gust speed (m/s)", fontsize=8)
+    ax.set_title(f"Characteristic wind curve, {vehicle_name}, |D| = {limit:g}", fontsize=9, loc="left")
+    return to_svg(fig)

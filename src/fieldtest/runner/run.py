@@ -13,6 +13,7 @@ from fieldtest.io.runconfig import find_run_dirs, load_run_config, run_id_of
 from fieldtest.io.store import RunStore, write_json
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
+from fieldtest.report.build import build_campaign_report
 from fieldtest.stages.campaign import aggregate
 from fieldtest.stages.params import Params, PredictParams, PredictPipelineParams
 
@@ -69,19 +70,28 @@ def process_run(
     ctx = RunContext(run_dir=run_dir, config=config, store=store, vehicles_dirs=vehicles_dirs)
     errors: list[dict[str, str]] = []
     tb = None
-    for i, stage in enumerate(pipeline):
+
+    def results_now() -> dict:
+        summaries = {s.name: store.read_summary(s.name) for s in pipeline if store.has_summary(s.name)}
+        results = build_results(store.run_id, errors=errors, summaries=summaries)
+        write_json(store.results_path, results)
+        return results
+
+    for stage in pipeline:
         if stage.name not in wanted:
             continue
-        store.clear_stage(stage.name)
+        store.clear_stage(stage.name)  # a stage half rewritten never counts as done
+        if errors and not stage.always:
+            continue  # never leave results of older inputs behind a failure
+        if stage.always:
+            results_now()  # what a report stage reads
         section = getattr(params, stage.name, None)
         try:
             output = stage.func(ctx, section)
         except Exception as exc:  # one bad run must never stop a batch
             errors.append(_failure(stage.name, exc))
             tb = traceback.format_exc()
-            for later in pipeline[i + 1 :]:
-                store.clear_stage(later.name)  # never leave results of older inputs behind
-            break
+            continue
         store.write_summary(stage.name, {
             "stage": stage.name,
             "version": stage.version,
@@ -90,9 +100,7 @@ def process_run(
             "warnings": output.warnings,
             "inputs": output.inputs,
         })
-    summaries = {s.name: store.read_summary(s.name) for s in pipeline if store.has_summary(s.name)}
-    results = build_results(store.run_id, errors=errors, summaries=summaries)
-    write_json(store.results_path, results)
+    results = results_now()
     return RunOutcome(
         run_id=store.run_id,
         run_dir=str(run_dir),
@@ -147,6 +155,8 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, **kwargs) -
         outcomes.append(process_run(run_dir, out, **kwargs))
     if campaign:
         aggregate(out, [o.run_id for o in outcomes if o.run_dir in map(str, seen.values())])
+        params = kwargs.get("params") or Params()
+        build_campaign_report(out, pdf=params.report.pdf)
     return outcomes
 
 

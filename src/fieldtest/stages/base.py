@@ -49,3 +49,5 @@ class Stage:
     writes: tuple[str, ...]
     func: Callable[[RunContext, Any], StageOutput]
     description: str = ""
+    #: runs even when an earlier stage failed (the report shows what there is, and the error)
+    always: bool = False

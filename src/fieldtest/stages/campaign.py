@@ -68,7 +68,8 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
             est = np.array([r["fits"][name][coef] for r in runs])
             se = np.array([r["fits"][name]["se_hac"][coef] for r in runs])
             pooled[name][coef] = pool(est, se)
-    agree = {name: all(c["agree"] is not False for k, c in p.items() if k not in ("runs", "j"))
+    agree = {name: (None if len(p["runs"]) < 2 else
+                    all(c["agree"] for k, c in p.items() if k not in ("runs", "j")))
              for name, p in pooled.items()}
     doc = {
         "schema": "fieldtest.campaign/1",

@@ -104,6 +104,10 @@ def run(ctx: RunContext, params: IngestParams) -> StageOutput:
         out.inputs[info["file"]] = info["sha256"]
         out.warnings.extend(warnings)
     out.results["quality"] = quality
+    cfg = ctx.config
+    out.results["run"] = {"run_id": ctx.run_id, "run_dir": str(ctx.run_dir), "vehicle": cfg.vehicle,
+                          "train_speed_kmh": cfg.train_speed_kmh, "leeward_side": cfg.leeward_side,
+                          "description": cfg.description, "sources": {k: v.format for k, v in cfg.sources.items()}}
     return out
 
 

@@ -52,6 +52,10 @@ class FitParams(_Section):
     min_duration_s: float = Field(0.0, ge=0, description="shorter exceedances are not reported")
 
 
+class ReportParams(_Section):
+    pdf: bool = Field(True, description="also write report.pdf (WeasyPrint)")
+
+
 class PredictParams(_Section):
     coefficients: dict = Field(description="the calibration's coefficients.json")
     warning_level: float = Field(0.6, gt=0)
@@ -68,6 +72,7 @@ class Params(_Section):
     filter: FilterParams = FilterParams()
     spectrum: SpectrumParams = SpectrumParams()
     fit: FitParams = FitParams()
+    report: ReportParams = ReportParams()
 
 
 class PredictPipelineParams(_Section):

@@ -1,0 +1,134 @@
+"""Reports: sections and key numbers, self-contained, escaped, a real PDF, deterministic."""
+
+from __future__ import annotations
+
+import json
+import re
+from html.parser import HTMLParser
+
+import pytest
+from click.testing import CliRunner
+
+from fieldtest.cli.main import cli
+from fieldtest.report.build import _num
+
+SECTIONS = ["summary", "quality", "histories", "spectra", "fit", "peaks", "analytic", "safety", "provenance"]
+
+
+class _Collector(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.ids, self.refs, self.tags, self.text = [], [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        for name, value in attrs:
+            if name == "id":
+                self.ids.append(value)
+            if name in ("src", "href", "xlink:href") and value is not None:
+                self.refs.append(value)
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def _parse(html: str) -> _Collector:
+    c = _Collector()
+    c.feed(html)
+    return c
+
+
+@pytest.fixture(scope="module")
+def run_report(sim_campaign):
+    out, _, results = sim_campaign
+    return out, results["PULSE"], (out / "PULSE" / "report.html").read_text()
+
+
+def test_run_report_has_every_section_and_the_key_numbers(run_report):
+    _, results, html = run_report
+    page = _parse(html)
+    assert [i for i in page.ids if i in SECTIONS] == SECTIONS
+    text = " ".join(page.text)
+    d3 = results["fits"]["D3"]
+    for key in ("C_per_deg", "E_per_m", "j"):
+        assert _num(d3[key], 5) in text, key
+    assert _num(results["spectra"]["roll"]["dominant_hz"], 4) in text
+    assert _num(results["sync"]["offset_s"], 7) in text
+    assert text.count("<svg") == 0 and html.count("<svg") >= 6  # figures inline, as markup
+
+
+def test_reports_are_self_contained(sim_campaign):
+    out = sim_campaign[0]
+    for path in [out / "campaign.html", *out.glob("*/report.html")]:
+        page = _parse(path.read_text())
+        external = [r for r in page.refs if re.match(r"^(https?:)?//", r) or r.startswith("file:")]
+        assert external == [], path
+        for ref in page.refs:  # only embedded data, in-page anchors and sibling reports
+            assert ref.startswith(("data:", "#")) or re.fullmatch(r"[A-Za-z0-9._-]+/report\.html", ref), (path, ref)
+        assert "<link" not in path.read_text()
+
+
+def test_script_in_a_description_comes_out_escaped(tmp_path):
+    from synth import simple_sources
+
+    from fieldtest.io.writers import write_run
+    from fieldtest.runner.run import process_run
+
+    evil = '<script>alert("x")</script><img src=x onerror=alert(1)>'
+    run = write_run(tmp_path / "raw" / "EVIL", simple_sources(duration_s=30.0), fmt="csv", run_id="EVIL",
+                    description=evil, vehicle="crh2-paper")
+    assert process_run(run, tmp_path / "out").ok
+    html = (tmp_path / "out" / "EVIL" / "report.html").read_text()
+    assert "<script" not in html.lower()
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt;" in html
+    assert "<img" not in html.lower()
+
+
+def test_pdf_has_pages_and_the_numbers_as_text(run_report):
+    from pypdf import PdfReader
+
+    out, results, _ = run_report
+    reader = PdfReader(out / "PULSE" / "report.pdf")
+    assert len(reader.pages) >= 5
+    text = " ".join(page.extract_text() for page in reader.pages)
+    assert _num(results["fits"]["D3"]["C_per_deg"], 5) in text
+    assert _num(results["fits"]["D3"]["E_per_m"], 5) in text
+    assert "page 1 of" in text
+
+
+def test_campaign_report(sim_campaign):
+    from pypdf import PdfReader
+
+    out, _, results = sim_campaign
+    html = (out / "campaign.html").read_text()
+    page = _parse(html)
+    assert {"runs", "pooled"} <= set(page.ids)
+    for run_id in results:
+        assert f'href="{run_id}/report.html"' in html
+    doc = json.loads((out / "campaign.json").read_text())
+    assert _num(doc["pooled"]["D3"]["C_per_deg"]["estimate"], 5) in " ".join(page.text)
+    assert len(PdfReader(out / "campaign.pdf").pages) >= 1
+
+
+def test_report_command_rebuilds_identically_but_for_the_timestamp(sim_campaign, hashes):
+    out = sim_campaign[0]
+    before = (out / "PULSE" / "report.html").read_text()
+    stage_outputs = {k: v for k, v in hashes(out / "PULSE").items() if k.endswith((".parquet", ".json"))}
+    result = CliRunner().invoke(cli, ["report", str(out), "--no-pdf"])
+    assert result.exit_code == 0, result.output
+    after = (out / "PULSE" / "report.html").read_text()
+    stamp = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00")
+    assert stamp.sub("T", before) == stamp.sub("T", after)
+    assert {k: v for k, v in hashes(out / "PULSE").items() if k.endswith((".parquet", ".json"))} == stage_outputs
+
+
+def test_failed_run_still_gets_a_report_with_its_error(tmp_path):
+    from synth import write_simple_run
+
+    from fieldtest.runner.run import process_run
+
+    run = write_simple_run(tmp_path / "raw" / "BAD", "csv", duration_s=5.0)
+    (run / "posture.csv").write_bytes(b"")
+    assert not process_run(run, tmp_path / "out").ok
+    html = (tmp_path / "out" / "BAD" / "report.html").read_text()
+    assert "status-failed" in html and "file is empty" in html
