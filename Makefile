@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 RAW    ?= data/raw/sample
 OUT    ?= reports/sample
 
-.PHONY: run test bench sample clean
+.PHONY: run test bench bench-runner sample clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,15 @@ test: $(VENV)/.installed-test
 ## make bench: throughput of each stage on a simulated one-hour run
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
+
+## make bench-runner: warm re-run and --jobs 2 against a cold --jobs 1 run
+bench-runner: $(VENV)/.installed-test
+	$(BIN)/python bench/bench_runner.py
+
+## make sample: regenerate the bundled sample campaign (deterministic)
+sample: $(VENV)/.installed-run
+	rm -rf $(RAW)
+	$(BIN)/fieldtest simulate $(RAW) --scenario configs/scenarios/sample.toml
 
 clean:
 	rm -rf $(VENV) reports/*/

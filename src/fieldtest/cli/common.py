@@ -55,7 +55,8 @@ def echo_outcomes(outcomes, *, as_json: bool, verbose: bool, out: Path | None = 
         for o in outcomes:
             if o.ok:
                 note = f"  {len(o.warnings)} warning(s)" if o.warnings else ""
-                click.echo(f"{o.run_id:<16} ok      {o.seconds:6.2f} s{note}")
+                what = "unchanged" if not o.ran and o.skipped else f"ran {len(o.ran)} stage(s)"
+                click.echo(f"{o.run_id:<16} ok      {o.seconds:6.2f} s  {what}{note}")
             else:
                 first = o.errors[0] if o.errors else {"stage": "?", "message": "failed"}
                 click.echo(f"{o.run_id:<16} FAILED  {first['stage']}: {first['message']}")
@@ -72,4 +73,4 @@ def echo_outcomes(outcomes, *, as_json: bool, verbose: bool, out: Path | None = 
 
 def _outcome_dict(o) -> dict:
     return {"run_id": o.run_id, "run_dir": o.run_dir, "status": o.status, "errors": o.errors,
-            "warnings": o.warnings, "seconds": round(o.seconds, 3)}
+            "warnings": o.warnings, "seconds": round(o.seconds, 3), "ran": o.ran, "skipped": o.skipped}

@@ -29,52 +29,109 @@ def cli() -> None:
     """
 
 
-def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, as_json: bool, verbose: bool) -> None:
-    from fieldtest.runner.run import process_campaign
+def _params(config: Path | None, overrides: tuple[str, ...], raw: Path):
+    from fieldtest.runner.params import campaign_config_for, load_params
+
+    params, _ = load_params(config=config or campaign_config_for(raw), overrides=overrides)
+    return params
+
+
+def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json: bool, verbose: bool,
+                jobs: int = 1, scheduler: str | None = None, force: bool = False, force_from: str | None = None,
+                config: Path | None = None, overrides: tuple[str, ...] = (), vehicles_dirs: tuple[Path, ...] = ()
+                ) -> None:
+    from fieldtest.cli.progress import Reporter
+    from fieldtest.errors import ConfigError
+    from fieldtest.runner.registry import STAGES
+    from fieldtest.runner.run import campaign_runs, check_out_dir, process_campaign
 
     try:
-        outcomes = process_campaign(raw, out, stages=stages)
-    except Exception as exc:
-        from fieldtest.errors import ConfigError
-
-        if isinstance(exc, ConfigError):
-            raise click.UsageError(str(exc)) from exc
-        raise
+        check_out_dir(raw, out)  # before anything is written, even the log
+        params = _params(config, overrides, raw)
+        n_runs = len(campaign_runs(raw))
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from exc
+    reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGES), verbose=verbose, quiet=as_json)
+    outcomes = []
+    try:
+        outcomes = process_campaign(raw, out, stages=stages, params=params, jobs=jobs, scheduler=scheduler,
+                                    force=force, force_from=force_from, vehicles_dirs=vehicles_dirs,
+                                    progress=reporter.stage if jobs <= 1 and not scheduler else None,
+                                    on_done=reporter.run_done, campaign=stages is None)
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from exc
+    finally:
+        reporter.close(outcomes)
+    reporter.summary_table(outcomes)
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)
+
+
+def pipeline_options(func):
+    """Options shared by `run` and the stage commands."""
+    options = [
+        click.option("--jobs", "-j", type=click.IntRange(1), default=1, show_default=True,
+                     help="Process this many runs at once (a process pool)."),
+        click.option("--scheduler", metavar="ADDRESS|local",
+                     help="Run on a Dask cluster at ADDRESS, or start a LocalCluster with 'local' (needs fieldtest[dask])."),
+        click.option("--force", is_flag=True, help="Run every stage, even those whose lock record still holds."),
+        click.option("--config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                     help="Campaign parameters (default: configs/campaigns/<campaign folder name>.toml if it exists)."),
+        click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+                     help="Override one parameter, e.g. --set filter.cutoff_hz=1.5 (repeatable)."),
+        click.option("--vehicles", "vehicles_dirs", multiple=True,
+                     type=click.Path(exists=True, file_okay=False, path_type=Path),
+                     help="Folder of vehicle files searched before configs/vehicles (repeatable)."),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
 
 
 @cli.command(context_settings=CONTEXT_SETTINGS)
 @raw_argument
 @out_option
+@pipeline_options
+@click.option("--from", "force_from", metavar="STAGE", help="Re-run this stage and every stage after it.")
 @json_option
 @verbose_option
 @handle_errors
-def run(raw: Path, out: Path, as_json: bool, verbose: bool) -> None:
-    """Run every stage for every run folder under RAW.
+def run(raw: Path, out: Path, jobs: int, scheduler: str | None, force: bool, config: Path | None,
+        overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], force_from: str | None, as_json: bool,
+        verbose: bool) -> None:
+    """Run every stage for every run folder under RAW, skipping work that is up to date.
 
     RAW is a campaign folder (every folder below it that holds a run.toml is a run) or a
-    single run folder. Each run writes OUT/<run_id>/results.json. Exit status: 0 when every
-    run succeeded, 1 when any failed, 2 on a usage error.
+    single run folder. Each run writes OUT/<run_id>/results.json and its report; the campaign
+    writes OUT/campaign.json, OUT/coefficients.json and OUT/campaign.html. A stage is skipped
+    when its lock record (OUT/<run_id>/fieldtest.lock.json) matches its version, parameters
+    and inputs. Exit status: 0 when every run succeeded, 1 when any failed, 2 on a usage error.
 
     \b
-    Example:
+    Examples:
       fieldtest run data/raw/sample --out reports/sample
+      fieldtest run data/raw/sample --out reports/sample --jobs 2 --set filter.cutoff_hz=1.5
+      fieldtest run data/raw/sample --out reports/sample --from fit
     """
-    _run_stages(raw, out, None, as_json, verbose)
+    _run_stages(raw, out, None, as_json=as_json, verbose=verbose, jobs=jobs, scheduler=scheduler, force=force,
+                force_from=force_from, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs)
 
 
 def _stage_command(name: str, summary: str) -> None:
     @cli.command(name=name, context_settings=CONTEXT_SETTINGS, help=(
         f"{summary}\n\nRuns the {name} stage alone for every run folder under RAW, reading the "
-        f"artefacts earlier stages left in OUT.\n\n\b\nExample:\n  fieldtest {name} data/raw/sample --out reports/sample"
+        f"artefacts earlier stages left in OUT (skipped when its lock record still holds).\n\n\b\nExample:\n"
+        f"  fieldtest {name} data/raw/sample --out reports/sample"
     ))
     @raw_argument
     @out_option
+    @pipeline_options
     @json_option
     @verbose_option
     @handle_errors
-    def command(raw: Path, out: Path, as_json: bool, verbose: bool) -> None:
-        _run_stages(raw, out, (name,), as_json, verbose)
+    def command(raw: Path, out: Path, jobs: int, scheduler: str | None, force: bool, config: Path | None,
+                overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], as_json: bool, verbose: bool) -> None:
+        _run_stages(raw, out, (name,), as_json=as_json, verbose=verbose, jobs=jobs, scheduler=scheduler,
+                    force=force, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs)
 
 
 _stage_command("ingest", "Read raw sources, check their time bases, convert units and write Parquet.")
@@ -84,12 +141,53 @@ _stage_command("spectrum", "Amplitude spectra, Welch PSDs and dominant frequenci
 _stage_command("fit", "Fit D3, D2 and D1 with HAC intervals; peaks, CerrD, exceedances, analytic coefficients.")
 
 
+@cli.command(context_settings=CONTEXT_SETTINGS)
+@raw_argument
+@out_option
+@click.option("--config", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Campaign parameters.")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE", help="Override one parameter.")
+@click.option("--force", is_flag=True, help="Show what --force would run.")
+@click.option("--from", "force_from", metavar="STAGE", help="Show what --from STAGE would run.")
+@json_option
+@verbose_option
+@handle_errors
+def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...], force: bool,
+           force_from: str | None, as_json: bool, verbose: bool) -> None:
+    """Show what `fieldtest run` would run for each run under RAW, and why.
+
+    \b
+    Example:
+      fieldtest status data/raw/sample --out reports/sample --set filter.cutoff_hz=1.5
+    """
+    import json
+
+    from fieldtest.errors import ConfigError
+    from fieldtest.runner.run import campaign_runs, plan_run
+
+    try:
+        params = _params(config, overrides, raw)
+        runs = campaign_runs(raw)
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from exc
+    plans = [plan_run(r, out, params=params, force=force, force_from=force_from) for r in runs]
+    if as_json:
+        click.echo(json.dumps([{"run_id": rid, "stages": [{"stage": s, "runs": why is not None, "why": why}
+                                                          for s, why in plan]} for rid, plan in plans], indent=2))
+        return
+    for run_id, plan in plans:
+        todo = [(s, why) for s, why in plan if why]
+        click.echo(f"{run_id}: " + ("up to date" if not todo else f"{len(todo)} stage(s) would run"))
+        for s, why in plan:
+            click.echo(f"  {s:<10} {'run: ' + why if why else 'skip (up to date)'}")
+
+
 def main() -> None:
     """Console-script entry point."""
     cli(prog_name="fieldtest")
 
 
 # Command groups in their own modules register themselves on import.
+from fieldtest.cli import batch as _batch  # noqa: E402,F401
 from fieldtest.cli import model as _model  # noqa: E402,F401
 from fieldtest.cli import report as _report  # noqa: E402,F401
 from fieldtest.cli import sim as _sim  # noqa: E402,F401

@@ -1,21 +1,30 @@
-"""Run stages for one run and for a whole campaign. One bad run never stops the others."""
+"""Run stages for one run and for a whole campaign, incrementally, in parallel if asked.
+
+One bad run never stops the others: every problem with a run ends up in its results.json.
+"""
 
 from __future__ import annotations
 
+import json
 import time
 import traceback
+from collections.abc import Callable
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldtest.errors import ConfigError, FieldtestError
 from fieldtest.io.results import build_results
-from fieldtest.io.runconfig import find_run_dirs, load_run_config, run_id_of
-from fieldtest.io.store import RunStore, write_json
+from fieldtest.io.runconfig import RunConfig, find_run_dirs, load_run_config, run_id_of
+from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
+from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
-from fieldtest.report.build import build_campaign_report
-from fieldtest.stages.campaign import aggregate
+from fieldtest.stages.ingest import source_path
 from fieldtest.stages.params import Params, PredictParams, PredictPipelineParams
+
+#: Called as ``progress(run_id, stage, status)``, status one of "start", "ran", "skipped", "failed".
+Progress = Callable[[str, str, str], None]
 
 
 @dataclass
@@ -29,6 +38,8 @@ class RunOutcome:
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     traceback: str | None = None
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -41,6 +52,92 @@ def _failure(stage: str, exc: BaseException) -> dict[str, str]:
     return {"stage": stage, "message": f"internal error ({type(exc).__name__}): {exc}"}
 
 
+def _raw_inputs(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> tuple[dict[str, str], dict]:
+    """Fingerprints of run.toml and every source file (ingest's inputs)."""
+    previous = (lock_entry or {}).get("input_prints", {})
+    prints = {"raw/run.toml": fingerprint(run_dir / "run.toml", previous.get("raw/run.toml"))}
+    for name, spec in config.sources.items():
+        try:
+            path = source_path(run_dir, spec, name)
+        except FieldtestError:
+            continue  # ingest itself reports it
+        key = f"raw/{spec.file}"
+        if path.is_file():
+            prints[key] = fingerprint(path, previous.get(key))
+    return digests(prints), prints
+
+
+def _outputs(store: RunStore, stage: Stage) -> dict[str, dict] | None:
+    """Fingerprints of what a stage wrote: its folder, and any declared file at the run's root."""
+    files = [p for p in sorted((store.root / stage.name).glob("*")) if p.is_file() and not p.name.startswith(".")]
+    files += [store.root / w for w in stage.writes if "/" not in w and (store.root / w).is_file()]
+    return {str(p.relative_to(store.root)): fingerprint(p) for p in files}
+
+
+def _current_outputs(store: RunStore, entry: dict | None) -> dict[str, dict] | None:
+    if not entry:
+        return None
+    out = {}
+    for name, old in entry["outputs"].items():
+        path = store.root / name
+        if not path.is_file():
+            return None
+        out[name] = fingerprint(path, old)
+    return out
+
+
+def _decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[str, dict[str, str]],
+            params: dict, *, forced: bool) -> tuple[str | None, dict[str, str], dict]:
+    """Why ``stage`` must run (``None``: its lock record holds), and its input fingerprints."""
+    if stage.name == "ingest":
+        inputs, prints = _raw_inputs(ctx.run_dir, ctx.config, entry)
+    else:
+        inputs, prints = {f"{k}/{n}": h for k, v in upstream.items() for n, h in v.items()}, {}
+    if forced:
+        return "forced", inputs, prints
+    reason = why_run(entry, version=stage.version, params=params, inputs=inputs,
+                     outputs=_current_outputs(ctx.store, entry))
+    if reason is None and not ctx.store.has_summary(stage.name):
+        reason = "its summary is missing"
+    return reason, inputs, prints
+
+
+def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline: tuple[Stage, ...] = STAGES,
+             force: bool = False, force_from: str | None = None) -> tuple[str, list[tuple[str, str | None]]]:
+    """What :func:`process_run` would do, without doing it: each stage and why it would run
+    (``None``: it would be skipped)."""
+    params = params or Params()
+    try:
+        config = load_run_config(run_dir)
+    except FieldtestError as exc:
+        return run_dir.name, [("config", f"run.toml is invalid: {exc}")]
+    store = RunStore(out, run_id_of(run_dir, config))
+    ctx = RunContext(run_dir=run_dir, config=config, store=store)
+    lock = RunLock(store.root)
+    names = [s.name for s in pipeline]
+    forced_from = names.index(force_from) if force_from in names else len(names)
+    upstream: dict[str, dict[str, str]] = {}
+    plan, earlier_runs = [], False
+    for i, stage in enumerate(pipeline):
+        entry = lock.entry(stage.name)
+        section = getattr(params, stage.name, None)
+        values = section.model_dump(mode="json") if section is not None else {}
+        reason, _, _ = _decide(stage, entry, ctx, upstream, values, forced=force or i >= forced_from)
+        if reason is None and earlier_runs:
+            reason = "an earlier stage runs"
+        earlier_runs |= reason is not None
+        if entry:
+            upstream[stage.name] = digests(entry["outputs"])
+        plan.append((stage.name, reason))
+    return store.run_id, plan
+
+
+def _write_if_changed(path: Path, obj: dict) -> None:
+    data = dumps_json(obj).encode("utf-8")
+    if not (path.is_file() and path.read_bytes() == data):
+        write_bytes(path, data)
+
+
 def process_run(
     run_dir: Path,
     out: Path,
@@ -49,14 +146,22 @@ def process_run(
     params: Params | PredictPipelineParams | None = None,
     vehicles_dirs: tuple[Path, ...] = (),
     pipeline: tuple[Stage, ...] = STAGES,
+    force: bool = False,
+    force_from: str | None = None,
+    progress: Progress | None = None,
 ) -> RunOutcome:
     """Run ``stages`` (default: all of ``pipeline``) for ``run_dir`` and write its results.json.
 
-    ``params`` has one section per stage, named after it. Never raises for a problem with
-    the run: the problem goes into results.json as an error and the run's status is ``failed``.
+    A stage whose lock record still holds is skipped, unless ``force`` or it comes at or
+    after ``force_from``. ``params`` has one section per stage, named after it. Never raises
+    for a problem with the run: it goes into results.json and the run's status is ``failed``.
     """
     params = params or Params()
     wanted = stages or tuple(s.name for s in pipeline)
+    names = [s.name for s in pipeline]
+    if force_from is not None and force_from not in names:
+        raise ConfigError(f"--from {force_from!r} is not a stage; the stages are {', '.join(names)}")
+    forced_from = names.index(force_from) if force_from else len(names)
     t0 = time.perf_counter()
     try:
         config = load_run_config(run_dir)
@@ -68,38 +173,71 @@ def process_run(
 
     store = RunStore(out, run_id_of(run_dir, config))
     ctx = RunContext(run_dir=run_dir, config=config, store=store, vehicles_dirs=vehicles_dirs)
+    lock = RunLock(store.root)
     errors: list[dict[str, str]] = []
     tb = None
+    ran, skipped = [], []
+    upstream: dict[str, dict[str, str]] = {}
 
     def results_now() -> dict:
         summaries = {s.name: store.read_summary(s.name) for s in pipeline if store.has_summary(s.name)}
         results = build_results(store.run_id, errors=errors, summaries=summaries)
-        write_json(store.results_path, results)
+        _write_if_changed(store.results_path, results)
         return results
 
-    for stage in pipeline:
+    for i, stage in enumerate(pipeline):
+        entry = lock.entry(stage.name)
         if stage.name not in wanted:
+            if entry:
+                upstream[stage.name] = digests(entry["outputs"])
             continue
-        store.clear_stage(stage.name)  # a stage half rewritten never counts as done
         if errors and not stage.always:
-            continue  # never leave results of older inputs behind a failure
+            store.clear_stage(stage.name)  # never leave results of older inputs behind a failure
+            lock.forget(stage.name)
+            continue
+        section = getattr(params, stage.name, None)
+        section_values = section.model_dump(mode="json") if section is not None else {}
+        reason, inputs, input_prints = _decide(stage, entry, ctx, upstream, section_values,
+                                               forced=force or i >= forced_from)
+        if reason is None and not (errors and stage.always):
+            skipped.append(stage.name)
+            upstream[stage.name] = digests(entry["outputs"])
+            if progress:
+                progress(store.run_id, stage.name, "skipped")
+            continue
+        if progress:
+            progress(store.run_id, stage.name, "start")
+        store.clear_stage(stage.name)  # a stage half rewritten never counts as done
+        lock.forget(stage.name)
+        lock.save()
         if stage.always:
             results_now()  # what a report stage reads
-        section = getattr(params, stage.name, None)
+        t_stage = time.perf_counter()
         try:
             output = stage.func(ctx, section)
         except Exception as exc:  # one bad run must never stop a batch
             errors.append(_failure(stage.name, exc))
             tb = traceback.format_exc()
+            if progress:
+                progress(store.run_id, stage.name, "failed")
             continue
         store.write_summary(stage.name, {
             "stage": stage.name,
             "version": stage.version,
-            "params": section.model_dump() if section is not None else {},
+            "params": section_values,
             "results": output.results,
             "warnings": output.warnings,
             "inputs": output.inputs,
         })
+        outputs = _outputs(store, stage)
+        if not errors:  # a report drawn for a failed run is not a result to keep
+            lock.record(stage.name, version=stage.version, params=section_values, inputs=inputs,
+                        input_prints=input_prints, outputs=outputs, seconds=time.perf_counter() - t_stage)
+        upstream[stage.name] = digests(outputs)
+        ran.append(stage.name)
+        lock.save()
+        if progress:
+            progress(store.run_id, stage.name, "ran")
     results = results_now()
     return RunOutcome(
         run_id=store.run_id,
@@ -109,6 +247,8 @@ def process_run(
         warnings=results["warnings"],
         seconds=time.perf_counter() - t0,
         traceback=tb,
+        ran=ran,
+        skipped=skipped,
     )
 
 
@@ -135,36 +275,92 @@ def _run_id_or_folder(run_dir: Path) -> str:
         return run_dir.name
 
 
-def process_campaign(raw: Path, out: Path, *, campaign: bool = True, **kwargs) -> list[RunOutcome]:
-    """:func:`process_run` for every run folder under ``raw``, in order, then the campaign files.
+def _executor(jobs: int, scheduler: str | None):
+    """A concurrent.futures executor: a process pool, or a Dask cluster's executor."""
+    if scheduler:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise ConfigError("--scheduler needs Dask: pip install 'fieldtest[dask]'") from exc
+        if scheduler == "local":
+            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+            return client.get_executor(), lambda: (client.close(), cluster.close())
+        client = Client(scheduler)
+        return client.get_executor(), client.close
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn, not fork: polars and pyarrow run thread pools, and a forked child can inherit a held lock
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    return pool, pool.shutdown
+
+
+def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int = 1, scheduler: str | None = None,
+                     progress: Progress | None = None, on_done: Callable[[RunOutcome], None] | None = None,
+                     **kwargs) -> list[RunOutcome]:
+    """:func:`process_run` for every run folder under ``raw``, then the campaign files.
 
     Two run folders with the same run id would overwrite each other's outputs: the second
-    is failed without being processed, and nothing of it is written. With ``campaign``,
-    ``OUT/campaign.json`` and ``OUT/coefficients.json`` are written from the runs' results.
+    is failed without being processed, and nothing of it is written. With ``jobs`` > 1 the
+    runs go to a process pool, with ``scheduler`` to a Dask cluster; a run that crashes its
+    worker comes back as a failed run. With ``campaign``, ``OUT/campaign.json``,
+    ``OUT/coefficients.json`` and the campaign report are written from the runs' results.
     """
     check_out_dir(raw, out)
-    outcomes = []
     seen: dict[str, Path] = {}
+    todo: list[Path] = []
+    outcomes: dict[str, RunOutcome] = {}
+    order = []
     for run_dir in campaign_runs(raw):
         run_id = _run_id_or_folder(run_dir)
         if run_id in seen:
             message = f"run_id {run_id!r} is already used by {seen[run_id]}; give each run its own run_id"
-            outcomes.append(RunOutcome(run_id, str(run_dir), "failed", [{"stage": "config", "message": message}]))
+            key = f"{run_id}@{run_dir}"
+            outcomes[key] = RunOutcome(run_id, str(run_dir), "failed", [{"stage": "config", "message": message}])
+            order.append(key)
+            if on_done:
+                on_done(outcomes[key])
             continue
         seen[run_id] = run_dir
-        outcomes.append(process_run(run_dir, out, **kwargs))
+        todo.append(run_dir)
+        order.append(str(run_dir))
+
+    def finish(key: str, outcome: RunOutcome) -> None:
+        outcomes[key] = outcome
+        if on_done:
+            on_done(outcome)
+
+    if jobs <= 1 and scheduler is None:
+        for run_dir in todo:
+            finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
+    else:
+        executor, close = _executor(jobs, scheduler)
+        try:
+            futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
+            for fut in as_completed(futures):
+                run_dir = futures[fut]
+                try:
+                    outcome = fut.result()
+                except Exception as exc:  # the worker died or could not run the task
+                    outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
+                                         [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
+                finish(str(run_dir), outcome)
+        finally:
+            close()
+    result = [outcomes[k] for k in order]
     if campaign:
-        aggregate(out, [o.run_id for o in outcomes if o.run_dir in map(str, seen.values())])
-        params = kwargs.get("params") or Params()
-        build_campaign_report(out, pdf=params.report.pdf)
-    return outcomes
+        from fieldtest.runner.campaign import finish_campaign
+
+        finish_campaign(out, [o.run_id for o in result if o.run_dir in map(str, seen.values())],
+                        params=kwargs.get("params") or Params(), force=kwargs.get("force", False))
+    return result
 
 
 def predict_campaign(raw: Path, out: Path, *, coefficients_file: Path, warning_level: float = 0.6,
-                     limit: float = 0.8) -> list[RunOutcome]:
+                     limit: float = 0.8, **kwargs) -> list[RunOutcome]:
     """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``."""
-    import json
-
     from fieldtest.stages.predict import check_coefficients
 
     try:
@@ -173,4 +369,5 @@ def predict_campaign(raw: Path, out: Path, *, coefficients_file: Path, warning_l
         raise ConfigError(f"cannot be read as JSON: {exc}", file=str(coefficients_file)) from exc
     check_coefficients(doc, file=str(coefficients_file))
     params = PredictPipelineParams(predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
-    return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES)
+    return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES, **kwargs)
+

@@ -1,0 +1,202 @@
+"""The pipeline runner: incremental stages, parameters, parallel and cluster runs, batch locks."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from synth import write_simple_run
+
+from fieldtest.cli.main import cli
+
+NO_PDF = ["--set", "report.pdf=false"]
+FIELDTEST = [sys.executable, "-m", "fieldtest.cli"]
+
+
+def _tree(root: Path) -> dict[str, tuple[int, str]]:
+    import hashlib
+
+    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != "fieldtest.log"}
+
+
+def _run(*args):
+    return CliRunner().invoke(cli, ["run", *map(str, args), *NO_PDF, "--json"])
+
+
+@pytest.fixture
+def campaign(tmp_path):
+    raw = tmp_path / "raw"
+    for i, rid in enumerate(("R1", "R2")):
+        write_simple_run(raw / rid, "csv", duration_s=40.0, seed=i)
+    return raw, tmp_path / "out"
+
+
+def _stages(result) -> dict[str, tuple[list[str], list[str]]]:
+    assert result.exit_code == 0, result.output
+    return {o["run_id"]: (o["ran"], o["skipped"]) for o in json.loads(result.output)}
+
+
+ALL = ["ingest", "sync", "filter", "spectrum", "fit", "report"]
+
+
+def test_second_run_skips_everything_and_touches_nothing(campaign):
+    raw, out = campaign
+    assert _stages(_run(raw, "--out", out)) == {"R1": (ALL, []), "R2": (ALL, [])}
+    before = _tree(out)
+    assert _stages(_run(raw, "--out", out)) == {"R1": ([], ALL), "R2": ([], ALL)}
+    assert _tree(out) == before  # same bytes, same modification times
+
+
+def test_changing_a_filter_parameter_reruns_filter_and_after(campaign):
+    raw, out = campaign
+    _run(raw, "--out", out)
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), *NO_PDF, "--json",
+                                      "--set", "filter.cutoff_hz=1.5"])
+    after = ["filter", "spectrum", "fit", "report"]
+    assert _stages(result) == {"R1": (after, ["ingest", "sync"]), "R2": (after, ["ingest", "sync"])}
+    summary = json.loads((out / "R1" / "filter" / "summary.json").read_text())
+    assert summary["params"]["cutoff_hz"] == 1.5
+
+
+def test_status_says_what_would_run_and_why(campaign):
+    raw, out = campaign
+    _run(raw, "--out", out)
+    result = CliRunner().invoke(cli, ["status", str(raw), "--out", str(out), *NO_PDF, "--set", "fit.n_peaks=2"])
+    assert result.exit_code == 0, result.output
+    assert "fit        run: parameters changed: n_peaks 3 → 2" in result.output
+    assert "filter     skip (up to date)" in result.output
+    assert "report     run: an earlier stage runs" in result.output
+
+
+def test_changing_one_raw_file_reruns_only_that_run(campaign):
+    raw, out = campaign
+    _run(raw, "--out", out)
+    write_simple_run(raw / "R2", "csv", duration_s=40.0, seed=9)  # the DAQ delivered a corrected log
+    stages = _stages(_run(raw, "--out", out))
+    assert stages["R1"] == ([], ALL)
+    assert stages["R2"] == (ALL, [])
+
+
+def test_force_and_from(campaign):
+    raw, out = campaign
+    _run(raw, "--out", out)
+    assert _stages(_run(raw, "--out", out, "--from", "fit"))["R1"] == (["fit", "report"], ALL[:4])
+    assert _stages(_run(raw, "--out", out, "--force"))["R1"] == (ALL, [])
+    bad = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--from", "fitt"])
+    assert bad.exit_code == 2 and "'fitt' is not a stage" in bad.output
+
+
+def test_parameters_are_validated_with_hints(campaign):
+    raw, out = campaign
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "filter.cutof_hz=1"])
+    assert result.exit_code == 2
+    assert "unknown key 'filter.cutof_hz'. Did you mean 'cutoff_hz'" in result.output
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "filter.cutoff_hz=-1"])
+    assert result.exit_code == 2 and "filter.cutoff_hz" in result.output
+
+
+def test_pipeline_definition_covers_every_parameter():
+    import tomllib
+
+    from fieldtest.runner.params import PIPELINE_FILE, load_params
+    from fieldtest.stages.params import Params
+
+    data = tomllib.loads(PIPELINE_FILE.read_text())
+    for name, field in Params.model_fields.items():
+        section = field.annotation.model_fields
+        missing = {k for k in section if getattr(getattr(Params(), name), k) is not None} - set(data[name])
+        assert not missing, (name, missing)
+    assert load_params()[0] == Params()
+
+
+def test_killed_run_completes_on_the_next_invocation(tmp_path):
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+
+    raw = tmp_path / "raw"
+    simulate_to(Scenario(run_id="K", case="field", duration_s=900.0, seed=5, artefacts={"pulse": True}), raw,
+                fmt="csv")
+    ref_out, out = tmp_path / "ref", tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    cmd = [*FIELDTEST, "run", str(raw), *NO_PDF]
+    proc = subprocess.Popen([*cmd, "--out", str(out)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (out / "K" / "sync" / "summary.json").is_file() and time.time() < deadline:
+        time.sleep(0.05)  # sync has finished: filter or a later stage is under way
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    again = subprocess.run([*cmd, "--out", str(out), "--json"], env=env, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    ran = json.loads(again.stdout)[0]["ran"]
+    assert "fit" in ran and "ingest" not in ran  # finished stages were kept, the rest redone
+    subprocess.run([*cmd, "--out", str(ref_out)], env=env, check=True, capture_output=True)
+    got = json.loads((out / "K" / "results.json").read_text())
+    want = json.loads((ref_out / "K" / "results.json").read_text())
+    for key in ("sync", "spectra", "fits", "peaks", "safety"):
+        assert got[key] == want[key], key
+    assert not list(out.rglob(".*.tmp*"))  # no half-written file left behind
+
+
+def test_concurrent_batches_one_works_one_is_busy(campaign, tmp_path):
+    raw, out = campaign
+    batch = tmp_path / "batch.toml"
+    batch.write_text(f'summary = "summary.json"\n[[campaigns]]\nraw = "{raw}"\nout = "{out}"\n'
+                     'set = ["report.pdf=false"]\n')
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    first = subprocess.Popen([*FIELDTEST, "batch", str(batch)], env=env, stdout=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (out / "fieldtest.log").is_file() and time.time() < deadline:
+        time.sleep(0.02)  # the first batch holds the lock and has started work
+    second = subprocess.run([*FIELDTEST, "batch", str(batch)], env=env, capture_output=True, text=True)
+    first_out, _ = first.communicate(timeout=120)
+    assert first.returncode == 0, first_out
+    assert second.returncode == 75, second.stdout + second.stderr
+    assert "busy" in second.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["exit_code"] in (0, 75)
+    for rid in ("R1", "R2"):
+        assert json.loads((out / rid / "results.json").read_text())["status"] == "ok"
+        json.loads((out / rid / "fieldtest.lock.json").read_text())
+    third = subprocess.run([*FIELDTEST, "batch", str(batch)], env=env, capture_output=True, text=True)
+    assert third.returncode == 0 and third.stdout.count("unchanged") == 2
+
+
+def test_batch_file_errors_exit_2(tmp_path):
+    bad = tmp_path / "b.toml"
+    bad.write_text("[[campaigns]]\nraww = 'x'\n")
+    result = CliRunner().invoke(cli, ["batch", str(bad)])
+    assert result.exit_code == 2 and "unknown key 'campaigns.0.raww'" in result.output
+
+
+def test_parallel_jobs_and_a_worker_failure(campaign):
+    raw, out = campaign
+    (raw / "R2" / "posture.csv").write_text("time_s,roll_deg,lateral_mm\n")  # header only
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), *NO_PDF, "--json", "--jobs", "2"])
+    assert result.exit_code == 1
+    outcome = {o["run_id"]: o for o in json.loads(result.output)}
+    assert outcome["R1"]["status"] == "ok"
+    assert outcome["R2"]["status"] == "failed" and "no data rows" in outcome["R2"]["errors"][0]["message"]
+
+
+@pytest.mark.slow
+def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
+    pytest.importorskip("distributed")
+    raw, out = campaign
+    one, dask = tmp_path / "one", tmp_path / "dask"
+    assert CliRunner().invoke(cli, ["run", str(raw), "--out", str(one), *NO_PDF, "--jobs", "1"]).exit_code == 0
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(dask), *NO_PDF, "--scheduler", "local",
+                                      "--jobs", "2"])
+    assert result.exit_code == 0, result.output
+    for rid in ("R1", "R2"):
+        a = json.loads((one / rid / "results.json").read_text())
+        b = json.loads((dask / rid / "results.json").read_text())
+        for key in ("sync", "spectra", "fits", "peaks", "safety", "analytic"):
+            assert a[key] == b[key], (rid, key)
