@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 RAW    ?= data/raw/sample
 OUT    ?= reports/sample
 
-.PHONY: run test bench bench-runner sample clean
+.PHONY: run test bench bench-runner bench-memory sample clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,10 @@ bench: $(VENV)/.installed-test
 ## make bench-runner: warm re-run and --jobs 2 against a cold --jobs 1 run
 bench-runner: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_runner.py
+
+## make bench-memory: peak memory of ingest on one- and eight-hour CSV logs
+bench-memory: $(VENV)/.installed-test
+	$(BIN)/python bench/bench_memory.py
 
 ## make sample: regenerate the bundled sample campaign (deterministic)
 sample: $(VENV)/.installed-run

@@ -101,3 +101,17 @@ def test_duplicate_run_ids_do_not_overwrite(tmp_path):
     result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(tmp_path / "out")])
     assert result.exit_code == 1
     assert "run_id 'R01' is already used by" in result.output
+
+
+def test_help_and_version_import_nothing_heavy():
+    import subprocess
+    import sys
+
+    for args in (["--help"], ["--version"], ["run", "--help"]):
+        proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "fieldtest.cli", *args],
+                              capture_output=True, text=True, check=True)
+        imported = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if "|" in line}
+        heavy = {m for m in imported if m.split(".")[0] in
+                 ("numpy", "scipy", "matplotlib", "polars", "pyarrow", "pandas", "statsmodels", "weasyprint",
+                  "nptdms", "asammdf", "pint", "jinja2", "rich", "pydantic")}
+        assert heavy == set(), (args, sorted(heavy)[:5])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from synth import P_STATIC_N, write_simple_run
 
-from fieldtest.io.readers import read_source
+from fieldtest.io.readers import read_source, stream_csv
 from fieldtest.io.runconfig import SourceSpec, load_run_config
 from fieldtest.io.store import read_table
 from fieldtest.runner.run import process_run
@@ -61,18 +61,25 @@ def test_european_csv_has_its_dialect(tmp_path):
     assert (spec.delimiter, spec.decimal, spec.skip_rows) == (";", ",", 2)
 
 
+def _stream(path, spec):
+    target = path.with_suffix(".parquet")
+    conversions = [(c.column, c.column, 1.0, 0.0) for c in spec.channels.values()]
+    stream_csv(path, spec, source="posture", conversions=conversions, target=target, metadata={})
+    return read_table(target)[0]
+
+
 def test_csv_with_bom_comments_and_latin1(tmp_path):
     text = "# logged by DAQ\ntime_s,Wank_°\n0.0,1.5\n# pause\n0.5,2.5\n"
     path = tmp_path / "posture.csv"
     path.write_bytes(text.encode("latin-1"))
     spec = SourceSpec(format="csv", file="posture.csv", time="time_s", encoding="latin-1",
                       channels={"roll": {"column": "Wank_°", "unit": "deg"}})
-    raw = read_source(path, spec, source="posture")
-    np.testing.assert_array_equal(raw.time, [0.0, 0.5])
-    np.testing.assert_array_equal(raw.columns["Wank_°"], [1.5, 2.5])
+    cols = _stream(path, spec)
+    np.testing.assert_array_equal(cols["time_s"], [0.0, 0.5])
+    np.testing.assert_array_equal(cols["Wank_°"], [1.5, 2.5])
     path.write_bytes(b"\xef\xbb\xbf" + "time_s,roll\n0,1\n1,2\n".encode())
     spec = SourceSpec(format="csv", file="posture.csv", time="time_s", channels={"roll": {"column": "roll", "unit": "deg"}})
-    np.testing.assert_array_equal(read_source(path, spec, source="posture").columns["roll"], [1.0, 2.0])
+    np.testing.assert_array_equal(_stream(path, spec)["roll"], [1.0, 2.0])
 
 
 def _nptdms_data(name: str) -> Path:

@@ -28,9 +28,19 @@ def hampel(x: np.ndarray, *, half_window: int = 5, n_sigma: float = 6.0, min_dev
     x = np.asarray(x, dtype=float)
     size = 2 * half_window + 1
     med = ndimage.median_filter(x, size=size, mode="nearest")
-    mad = ndimage.median_filter(np.abs(x - med), size=size, mode="nearest")
     dev = np.abs(x - med)
-    spikes = (dev > n_sigma * _MAD_TO_SIGMA * mad) & (dev > min_deviation)
+    # Only a sample beyond min_deviation can be a spike, so the local MAD is needed at those
+    # samples alone: a handful, not the whole record (this halves the filter's cost).
+    spikes = np.zeros(x.size, dtype=bool)
+    candidates = np.flatnonzero(dev > min_deviation)
+    if candidates.size:
+        if candidates.size > x.size // 10:
+            mad = ndimage.median_filter(dev, size=size, mode="nearest")[candidates]
+        else:
+            padded = np.pad(dev, half_window, mode="edge")
+            windows = np.lib.stride_tricks.sliding_window_view(padded, size)[candidates]
+            mad = np.median(windows, axis=1)
+        spikes[candidates] = dev[candidates] > n_sigma * _MAD_TO_SIGMA * mad
     return np.where(spikes, med, x), spikes
 
 

@@ -76,10 +76,13 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
     if back.size:
         i = int(back[0])
         what = "repeats" if dt[i] == 0 else "goes backwards"
+        hint = ("The clock seems to have reset: split the log into two runs at this row." if t[i + 1] < 0.5 * t[i]
+                else "Duplicate or reordered rows: check the DAQ export.")
         raise IngestError(
             f"time is not monotonic: it {what} at data row {i + 2} ({t[i]!r} then {t[i + 1]!r})",
             row=i + 2,
             value=float(t[i + 1]),
+            hint=hint,
         )
     step = float(np.median(dt))
     gap_idx = np.flatnonzero(dt > gap_factor * step)

@@ -30,18 +30,19 @@ class RawSource:
 
 
 def read_source(path: Path, spec: SourceSpec, *, source: str) -> RawSource:
-    """Read the columns ``spec`` names from ``path``.
+    """Read the columns ``spec`` names from a binary source (parquet, tdms, mdf4) at ``path``.
+
+    CSV goes through :func:`stream_csv` instead, which never holds the whole file in memory.
 
     Raises
     ------
     IngestError
-        Missing or unreadable file, missing column (with a 'did you mean'), non-numeric
-        cell, truncated last line, empty file, or a format-specific corruption.
+        Missing or unreadable file, missing column (with a 'did you mean'), or a
+        format-specific corruption.
     """
-    if not path.is_file():
-        raise IngestError("file not found", file=str(path), source=source, hint="Check 'file' in run.toml.")
-    if path.stat().st_size == 0:
-        raise IngestError("file is empty (0 bytes)", file=str(path), source=source)
+    if spec.format == "csv":
+        raise ValueError("read_source reads binary formats; CSV is streamed by stream_csv")
+    check_file(path, source=source)
     wanted = list(dict.fromkeys(ch.column for ch in spec.channels.values()))
     reader = _READERS[spec.format]
     try:
@@ -55,6 +56,14 @@ def read_source(path: Path, spec: SourceSpec, *, source: str) -> RawSource:
                 file=str(path), source=source, column=column,
             )
     return raw
+
+
+def check_file(path: Path, *, source: str) -> None:
+    """The source file exists and is not empty."""
+    if not path.is_file():
+        raise IngestError("file not found", file=str(path), source=source, hint="Check 'file' in run.toml.")
+    if path.stat().st_size == 0:
+        raise IngestError("file is empty (0 bytes)", file=str(path), source=source)
 
 
 def _missing_column(column: str, available: list[str], what: str = "column") -> IngestError:
@@ -86,52 +95,6 @@ def _csv_options(spec: SourceSpec) -> dict:
         "decimal_comma": spec.decimal == ",",
         "encoding": "utf8",
     }
-
-
-def _read_csv(path: Path, spec: SourceSpec, wanted: list[str]) -> RawSource:
-    import polars as pl
-
-    with path.open("rb") as fh:
-        head = fh.read(4096)
-    if b"\x00" in head:
-        raise IngestError("is not a text file (it holds NUL bytes); is 'format' right?")
-    options = _csv_options(spec)
-    source = _csv_bytes(path, spec)
-    try:
-        header = pl.read_csv(source, n_rows=0, infer_schema=False, **options).columns
-    except pl.exceptions.NoDataError as exc:
-        raise IngestError("has no header line (the file is empty after skip_rows and comments)") from exc
-    except pl.exceptions.PolarsError as exc:
-        raise IngestError(f"cannot be parsed as CSV: {_first_line(exc)}") from exc
-    columns = [spec.time, *wanted]
-    for column in columns:
-        if column not in header:
-            raise _missing_column(column, header)
-    if isinstance(source, io.BytesIO):
-        source.seek(0)
-    try:
-        frame = pl.read_csv(
-            source,
-            columns=columns,
-            schema_overrides={c: pl.Float64 for c in columns},
-            infer_schema=False,
-            **options,
-        )
-    except pl.exceptions.PolarsError as exc:
-        raise _diagnose_csv(path, spec, columns, exc) from exc
-    if frame.height == 0:
-        raise IngestError("has a header but no data rows")
-    for column in columns:
-        nulls = frame[column].is_null()
-        if nulls.any():
-            row = int(nulls.arg_max()) + 1
-            last = row == frame.height
-            why = "the file ends in the middle of a line (it looks truncated)" if last and not _ends_with_newline(path) else "the cell is empty"
-            raise IngestError(f"has no value at data row {row}: {why}", column=column, row=row)
-    return RawSource(
-        time=frame[spec.time].to_numpy().astype(float, copy=False),
-        columns={c: frame[c].to_numpy().astype(float, copy=False) for c in wanted},
-    )
 
 
 def _ends_with_newline(path: Path) -> bool:
@@ -276,4 +239,76 @@ def _read_mdf4(path: Path, spec: SourceSpec, wanted: list[str]) -> RawSource:
     return RawSource(time=time, columns=columns, start=start)
 
 
-_READERS = {"csv": _read_csv, "parquet": _read_parquet, "tdms": _read_tdms, "mdf4": _read_mdf4}
+_READERS = {"parquet": _read_parquet, "tdms": _read_tdms, "mdf4": _read_mdf4}  # csv: stream_csv
+
+
+def stream_csv(path: Path, spec: SourceSpec, *, source: str, conversions: list[tuple[str, str, float, float]],
+               target: Path, metadata: dict[str, str]) -> None:
+    """Parse a CSV source straight into a Parquet file, in a streaming pass of bounded memory.
+
+    ``conversions`` lists ``(raw column, output name, scale, offset)``; the time column
+    is written as ``time_s``. The file appears at ``target`` only when the whole parse
+    succeeded (written beside it, then renamed). Errors are the same as :func:`read_source`'s:
+    a failed streaming parse is diagnosed by a second, slower pass that names the cell.
+
+    Raises
+    ------
+    IngestError
+    """
+    import polars as pl
+
+    from fieldtest.io.store import atomic_path
+
+    where = {"file": str(path), "source": source}
+    check_file(path, source=source)
+    with path.open("rb") as fh:
+        if b"\x00" in fh.read(4096):
+            raise IngestError("is not a text file (it holds NUL bytes); is 'format' right?", **where)
+    options = _csv_options(spec)
+    src = _csv_bytes(path, spec)
+    try:
+        try:
+            header = pl.read_csv(src, n_rows=0, infer_schema=False, **options).columns
+        except pl.exceptions.NoDataError as exc:
+            raise IngestError("has no header line (the file is empty after skip_rows and comments)") from exc
+        except pl.exceptions.PolarsError as exc:
+            raise IngestError(f"cannot be parsed as CSV: {_first_line(exc)}") from exc
+        columns = list(dict.fromkeys([spec.time, *(c[0] for c in conversions)]))
+        for column in columns:
+            if column not in header:
+                raise _missing_column(column, header)
+        if isinstance(src, io.BytesIO):
+            src.seek(0)
+        lf = pl.scan_csv(src, schema_overrides={c: pl.Float64 for c in columns}, infer_schema=False, **options)
+        lf = lf.select(pl.col(spec.time).alias("time_s"),
+                       *[(pl.col(raw) * scale + offset).alias(name) for raw, name, scale, offset in conversions])
+        with atomic_path(target) as tmp:
+            try:
+                lf.sink_parquet(tmp, compression="zstd", metadata=metadata)
+            except pl.exceptions.PolarsError as exc:
+                raise _diagnose_csv(path, spec, columns, exc) from exc
+            _check_nulls(tmp, path, columns, conversions, spec)
+    except IngestError as exc:
+        raise exc.within(**where) from exc
+
+
+def _check_nulls(parquet: Path, csv: Path, columns: list[str], conversions: list, spec: SourceSpec) -> None:
+    """Empty cells and a cut-off last line come out of the parse as nulls: name the first."""
+    import polars as pl
+
+    counts = pl.scan_parquet(parquet).select(pl.all().null_count()).collect().row(0, named=True)
+    if counts.get("time_s", 0) == 0 and not any(counts.values()):
+        n = pl.scan_parquet(parquet).select(pl.len()).collect().item()
+        if n == 0:
+            raise IngestError("has a header but no data rows")
+        return
+    names = {"time_s": spec.time, **{name: raw for raw, name, _, _ in conversions}}
+    for name, raw in names.items():
+        if counts.get(name):
+            first = (pl.scan_parquet(parquet).with_row_index("row").filter(pl.col(name).is_null())
+                     .select("row").head(1).collect().item())
+            n = pl.scan_parquet(parquet).select(pl.len()).collect().item()
+            last = first + 1 == n
+            why = ("the file ends in the middle of a line (it looks truncated)" if last and not _ends_with_newline(csv)
+                   else "the cell is empty")
+            raise IngestError(f"has no value at data row {first + 1}: {why}", column=raw, row=first + 1)

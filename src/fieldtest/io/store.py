@@ -130,16 +130,16 @@ def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, 
     if not path.is_file():
         raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
     table = pq.read_table(path, columns=columns)
-    raw = (table.schema.metadata or {}).get(META_KEY, b"{}")
     arrays = {name: table.column(name).to_numpy() for name in table.column_names}
-    return arrays, json.loads(raw)
+    return arrays, read_table_meta(path)
 
 
 def read_table_meta(path: Path) -> dict[str, Any]:
     """The fieldtest metadata of a Parquet artefact, without reading its data."""
     import pyarrow.parquet as pq
 
-    raw = (pq.read_schema(path).metadata or {}).get(META_KEY, b"{}")
+    # the file's key-value metadata: pyarrow and polars (sink_parquet) both write it there
+    raw = (pq.read_metadata(path).metadata or {}).get(META_KEY, b"{}")
     return json.loads(raw)
 
 

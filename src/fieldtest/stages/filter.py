@@ -6,22 +6,26 @@ import numpy as np
 
 from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.io.store import read_table, write_table
+from fieldtest.io.store import read_table, read_table_meta, write_table
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import FilterParams
 from fieldtest.stages.sync import ALIGNED
 
-NAME, VERSION = "filter", 1
+NAME, VERSION = "filter", 2
 FILTERED = "filtered.parquet"
 
-#: Columns low-passed at ``cutoff_hz`` (D, indices, posture) and at ``accel_cutoff_hz``.
+#: Columns low-passed at ``cutoff_hz`` (D, indices, posture) and at ``accel_cutoff_hz``: the
+#: ones that fits, safety events and reports use. Forces stay in sync/aligned.parquet.
 SLOW = ("D", "D_static", "unloading", "QP_lee", "QP_wind", "roll_deg", "lateral_m",
-        "roll_from_deflections_deg", "lateral_from_deflections_m", "P_lee_N", "P_wind_N", "Q_lee_N", "Q_wind_N")
+        "roll_from_deflections_deg", "lateral_from_deflections_m")
 ACCEL = ("ay_bogie_mps2", "ay_wheelset_mps2")
 
 
 def run(ctx: RunContext, params: FilterParams) -> StageOutput:
-    aligned, meta = read_table(ctx.store.path("sync", ALIGNED))
+    path = ctx.store.path("sync", ALIGNED)
+    meta = read_table_meta(path)
+    wanted = [c for c in (*SLOW, *ACCEL) if c in meta["units"]]
+    aligned, _ = read_table(path, [TIME_COLUMN, "valid", *wanted])  # only what is filtered
     fs = meta["grid_rate_hz"]
     valid = aligned["valid"].astype(bool)
     out_cols: dict[str, np.ndarray] = {}

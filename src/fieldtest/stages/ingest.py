@@ -7,17 +7,18 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest import __version__
+from fieldtest.core.quality import channel_problems
 from fieldtest.core.signals import SIGNALS, TIME_COLUMN
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.readers import read_source
+from fieldtest.io.readers import check_file, read_source, stream_csv
 from fieldtest.io.runconfig import SourceSpec
-from fieldtest.io.store import sha256_file, write_table
+from fieldtest.io.store import META_KEY, dumps_json, read_table, sha256_file, write_table
 from fieldtest.io.units import signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
 
-NAME, VERSION = "ingest", 1
+NAME, VERSION = "ingest", 3
 
 
 def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
@@ -29,8 +30,25 @@ def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
     return path
 
 
+def _conversions(spec: SourceSpec, where: dict) -> list[tuple[str, str, str, float, float]]:
+    """(signal, raw column, internal column, scale, offset) for every channel, units checked."""
+    out = []
+    for signal, channel in spec.channels.items():
+        try:
+            scale, offset = signal_conversion(signal, channel.unit)
+        except IngestError as exc:
+            raise exc.within(**where, signal=signal, column=channel.column) from exc
+        out.append((signal, channel.column, SIGNALS[signal].column, scale, offset))
+    return out
+
+
 def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[dict, list[str]]:
-    """Read one source and write ``ingest/<source>.parquet``; return its metadata and warnings."""
+    """Read one source and write ``ingest/<source>.parquet``; return its metadata and warnings.
+
+    CSV is parsed in one streaming pass straight into the Parquet file, so memory stays far
+    below the size of the data; the checks then read the Parquet one column at a time.
+    Binary formats are read whole by their libraries and written out.
+    """
     spec = ctx.config.sources[source]
     path = source_path(ctx.run_dir, spec, source)
     where = {"file": str(path), "source": source}
@@ -38,28 +56,49 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
     if missing:
         raise IngestError(f"required signal {missing[0]!r} has no entry in [sources.{source}.channels]",
                           file=str(ctx.run_dir / "run.toml"), source=source, signal=missing[0])
-    raw = read_source(path, spec, source=source)
+    check_file(path, source=source)
+    conversions = _conversions(spec, where)
+    units = {TIME_COLUMN: "s", **{name: SIGNALS[signal].unit for signal, _, name, _, _ in conversions}}
+    digest = sha256_file(path)
+    target = ctx.store.path(NAME, f"{source}.parquet")
+    meta = {
+        "source": source,
+        "units": units,
+        "channels": {s: c.model_dump() for s, c in spec.channels.items()},
+        "start": None,
+        "provenance": {"stage": NAME, "stage_version": VERSION, "fieldtest_version": __version__,
+                       "input": spec.file, "input_sha256": digest, "format": spec.format,
+                       "params": params.model_dump(mode="json")},
+    }
+    if spec.format == "csv":
+        meta["start"] = spec.start.isoformat() if spec.start else None
+        stream_csv(path, spec, source=source, conversions=[c[1:] for c in conversions], target=target,
+                   metadata={META_KEY.decode(): dumps_json(meta)})
+        column = lambda name: read_table(target, [name])[0][name]  # noqa: E731
+    else:
+        raw = read_source(path, spec, source=source)
+        start = spec.start or raw.start
+        meta["start"] = start.isoformat() if start else None
+        columns = {TIME_COLUMN: raw.time,
+                   **{name: raw.columns[col] * scale + offset for _, col, name, scale, offset in conversions}}
+        write_table(target, columns, meta)
+        column = columns.__getitem__
     try:
-        timebase = check_time(raw.time, nominal_rate_hz=params.nominal_rate_hz, gap_factor=params.gap_factor)
+        timebase = check_time(column(TIME_COLUMN), nominal_rate_hz=params.nominal_rate_hz, gap_factor=params.gap_factor)
     except IngestError as exc:
+        target.unlink(missing_ok=True)
         raise exc.within(**where, column=spec.time or "(waveform timing)") from exc
 
-    columns = {TIME_COLUMN: raw.time}
-    units = {TIME_COLUMN: "s"}
     warnings = []
-    for signal, channel in spec.channels.items():
-        try:
-            scale, offset = signal_conversion(signal, channel.unit)
-        except IngestError as exc:
-            raise exc.within(**where, signal=signal, column=channel.column) from exc
-        values = raw.columns[channel.column] * scale + offset
-        name = SIGNALS[signal].column
-        columns[name] = values
-        units[name] = SIGNALS[signal].unit
+    for signal, col, name, _, _ in conversions:
+        values = column(name)
         bad = int(np.count_nonzero(~np.isfinite(values)))
         if bad:
-            warnings.append(f"{source}: {bad} sample(s) of {signal} (column {channel.column!r}) are not finite")
-
+            warnings.append(f"{source}: {bad} sample(s) of {signal} (column {col!r}) are not finite "
+                            "(NaN or empty); they are invalid in every later stage")
+        if signal != "sync":  # a pulse channel is two-valued by design
+            warnings.extend(f"{source}: {w}" for w in channel_problems(signal, values,
+                                                                       unit_label=spec.channels[signal].unit))
     if abs(timebase.rate_deviation) > params.rate_tolerance:
         warnings.append(
             f"{source}: measured sample rate {timebase.rate_hz:.2f} Hz is {timebase.rate_deviation:+.1%} "
@@ -71,26 +110,7 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
             f"{source}: {len(timebase.gaps)} gap(s) in the time column, {timebase.missing_samples} sample(s) "
             f"missing; the longest is {longest.end_s - longest.start_s:.3f} s at {longest.start_s:.3f} s"
         )
-    start = spec.start or raw.start
-    digest = sha256_file(path)
-    meta = {
-        "source": source,
-        "units": units,
-        "channels": {s: c.model_dump() for s, c in spec.channels.items()},
-        "start": start.isoformat() if start else None,
-        "timebase": timebase.to_dict(),
-        "provenance": {
-            "stage": NAME,
-            "stage_version": VERSION,
-            "fieldtest_version": __version__,
-            "input": spec.file,
-            "input_sha256": digest,
-            "format": spec.format,
-            "params": params.model_dump(),
-        },
-    }
-    write_table(ctx.store.path(NAME, f"{source}.parquet"), columns, meta)
-    return {"file": spec.file, "sha256": digest, "start": meta["start"], "timebase": meta["timebase"]}, warnings
+    return {"file": spec.file, "sha256": digest, "start": meta["start"], "timebase": timebase.to_dict()}, warnings
 
 
 def run(ctx: RunContext, params: IngestParams) -> StageOutput:

@@ -40,6 +40,7 @@ class SpectrumParams(_Section):
     band_hz: tuple[float, float] = Field((0.2, 5.0), description="search band of the dominant frequency")
     n_next: int = Field(3, ge=0, description="further peaks reported")
     welch_segment_s: float = Field(60.0, gt=0)
+    store_fmax_hz: float = Field(30.0, gt=0, description="amplitude spectra are stored up to this frequency")
 
 
 class FitParams(_Section):

@@ -6,12 +6,12 @@ import numpy as np
 
 from fieldtest.core.clean import bridge
 from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, welch_psd
-from fieldtest.io.store import read_table, write_table
+from fieldtest.io.store import read_table, read_table_meta, write_table
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import SpectrumParams
 from fieldtest.stages.sync import ALIGNED
 
-NAME, VERSION = "spectrum", 1
+NAME, VERSION = "spectrum", 2
 
 #: results.json key → aligned column.
 SIGNALS = {"roll": "roll_deg", "lateral": "lateral_m", "D": "D", "ay_bogie": "ay_bogie_mps2",
@@ -19,7 +19,9 @@ SIGNALS = {"roll": "roll_deg", "lateral": "lateral_m", "D": "D", "ay_bogie": "ay
 
 
 def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
-    aligned, meta = read_table(ctx.store.path("sync", ALIGNED))
+    path = ctx.store.path("sync", ALIGNED)
+    meta = read_table_meta(path)
+    aligned, _ = read_table(path, ["valid", *(c for c in SIGNALS.values() if c in meta["units"])])
     fs = meta["grid_rate_hz"]
     valid = aligned["valid"].astype(bool)
     amp, psd, spectra, warnings, bridged = {}, {}, {}, [], {}
@@ -50,6 +52,9 @@ def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
         warnings.append(f"spectrum: up to {worst:.1%} of a signal is bridged across gaps ({', '.join(bridged)})")
     prov = {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}
     if freq is not None:
+        # stored up to fmax_hz: the motion, the accelerations and the wheel ripple all lie below it
+        keep = freq <= params.store_fmax_hz
+        freq, amp = freq[keep], {k: v[keep] for k, v in amp.items()}
         write_table(ctx.store.path(NAME, "amplitude.parquet"), {"freq_hz": freq, **amp},
                     {"units": {"freq_hz": "Hz", **{k: meta["units"].get(SIGNALS[k], "") for k in amp}},
                      "provenance": prov})

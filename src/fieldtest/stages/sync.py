@@ -24,7 +24,7 @@ from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
-NAME, VERSION = "sync", 1
+NAME, VERSION = "sync", 2
 ALIGNED = "aligned.parquet"
 
 #: Index columns computed on the grid, and their units.

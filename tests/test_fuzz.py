@@ -1,0 +1,74 @@
+"""Fuzzing: no CSV content and no run.toml text may crash with anything but a fieldtest error."""
+
+from __future__ import annotations
+
+import string
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.io.readers import stream_csv
+from fieldtest.io.store import read_table
+from fieldtest.io.runconfig import SourceSpec, parse_run_config
+
+def read_source(path, spec, source):
+    """Stream a CSV into Parquet, as ingest does, and read it back."""
+    target = path.with_suffix(".parquet")
+    stream_csv(path, spec, source=source, target=target, metadata={},
+               conversions=[("roll_deg", "roll_deg", 1.0, 0.0), ("lat", "lateral_m", 0.001, 0.0)])
+    return read_table(target)[0]
+
+
+SPEC = SourceSpec(format="csv", file="x.csv", time="time_s",
+                  channels={"roll": {"column": "roll_deg", "unit": "deg"}, "lateral": {"column": "lat", "unit": "mm"}})
+EU = SPEC.model_copy(update={"delimiter": ";", "decimal": ",", "skip_rows": 1})
+
+cells = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(string.printable, max_size=6),
+                  st.sampled_from(["", "NaN", "1e400", "-", "1,5", "0x10", " 3 "]))
+rows = st.lists(st.lists(cells, min_size=0, max_size=5), max_size=30)
+headers = st.sampled_from(["time_s,roll_deg,lat", "time_s,roll_deg", "roll_deg,lat,time_s", "", "a,b,c",
+                           "time_s;roll_deg;lat", "\ufefftime_s,roll_deg,lat"])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(header=headers, body=rows, sep=st.sampled_from([",", ";"]), tail=st.sampled_from(["", "\n", "\r\n", "\n\n"]))
+def test_csv_reader_never_crashes(tmp_path, header, body, sep, tail):
+    path = tmp_path / "x.csv"
+    path.write_text(header + "\n" + "\n".join(sep.join(r) for r in body) + tail, encoding="utf-8")
+    for spec in (SPEC, EU):
+        try:
+            cols = read_source(path, spec, source="posture")
+        except FieldtestError:
+            continue
+        assert cols["time_s"].shape == cols["roll_deg"].shape
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=400))
+def test_csv_reader_survives_bytes(tmp_path, data):
+    path = tmp_path / "x.csv"
+    path.write_bytes(data)
+    try:
+        read_source(path, SPEC, source="posture")
+    except FieldtestError:
+        pass
+
+
+toml_values = st.one_of(st.integers(), st.floats(allow_nan=False), st.booleans(), st.text(max_size=10).map(repr),
+                        st.just("[1, 2]"), st.just("2016-05-12T14:03:11"), st.just("{ column = 'a', unit = 'mm' }"))
+keys = st.sampled_from(["run_id", "vehicle", "leeward_side", "train_speed_kmh", "description", "extra", "format",
+                        "file", "time", "start", "delimiter", "decimal", "skip_rows", "encoding", "group", "roll",
+                        "lateral", "P_left", "unit", "column"])
+tables = st.sampled_from(["", "[sources.posture]", "[sources.wheelset]", "[sources.posture.channels]",
+                          "[sources.wheelset.channels]", "[sources.wind]", "[sources]"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(lines=st.lists(st.one_of(st.tuples(keys, toml_values).map(lambda kv: f"{kv[0]} = {kv[1]}"), tables,
+                                st.text(max_size=20)), max_size=25))
+def test_run_toml_parser_never_crashes(lines):
+    try:
+        parse_run_config("\n".join(lines))
+    except ConfigError:
+        pass
