@@ -8,21 +8,17 @@ REPEATS runs; read the ratios.
 from __future__ import annotations
 
 import argparse
+import sys
 import statistics
 import tempfile
-import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_time  # noqa: E402
 
 import numpy as np
 
 
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def main() -> None:

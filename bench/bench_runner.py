@@ -7,11 +7,13 @@ Each timing is the median of REPEATS; the machine is shared, so read ratios, not
 from __future__ import annotations
 
 import argparse
+import sys
 import shutil
-import statistics
 import tempfile
-import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_time  # noqa: E402
 
 from fieldtest.runner.run import process_campaign
 from fieldtest.runner.simulate import simulate_to
@@ -19,13 +21,6 @@ from fieldtest.sim.scenario import Scenario
 from fieldtest.stages.params import Params, ReportParams
 
 
-def _time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -49,9 +44,9 @@ def main() -> None:
                 process_campaign(root / "raw", out, params=params, jobs=jobs)
             return go
 
-        t1 = _time(cold(1), args.repeats)
-        t2 = _time(cold(2), args.repeats)
-        warm = _time(lambda: process_campaign(root / "raw", out, params=params), args.repeats)
+        t1 = median_time(cold(1), args.repeats)
+        t2 = median_time(cold(2), args.repeats)
+        warm = median_time(lambda: process_campaign(root / "raw", out, params=params), args.repeats)
     print(f"{args.runs} runs of {args.duration_s:g} s, reports {'with' if args.pdf else 'without'} PDF, "
           f"median of {args.repeats}")
     print(f"cold run, --jobs 1     {t1:8.2f} s")
