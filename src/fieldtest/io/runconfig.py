@@ -140,6 +140,18 @@ def parse_run_config(text: str, *, file: str = RUN_FILE) -> RunConfig:
         raise ConfigError("; ".join(problems), file=file) from exc
 
 
+def read_toml(path: Path) -> dict:
+    """A TOML file as a dict, or a ConfigError that names the file and what is wrong."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8-sig"))
+    except OSError as exc:
+        raise ConfigError(f"cannot be read: {exc.strerror}", file=str(path)) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"is not UTF-8 text (byte {exc.start})", file=str(path)) from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"is not valid TOML: {exc}", file=str(path)) from exc
+
+
 def load_run_config(run_dir: Path) -> RunConfig:
     """Read ``run_dir/run.toml``."""
     path = run_dir / RUN_FILE

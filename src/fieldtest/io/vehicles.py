@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from pydantic import ValidationError
 
 from fieldtest.core.vehicle import Vehicle
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error
+from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.suggest import did_you_mean
 
 #: The vehicles that ship with fieldtest (configs/vehicles in the repository).
@@ -24,12 +23,7 @@ def load_vehicle(path: Path) -> Vehicle:
     ConfigError
         When the file cannot be read, is not TOML, or does not match the schema.
     """
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot be read: {exc.strerror}", file=str(path)) from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"is not valid TOML: {exc}", file=str(path)) from exc
+    data = read_toml(path)
     try:
         return Vehicle.model_validate(data)
     except ValidationError as exc:

@@ -177,23 +177,20 @@ def write_pdf(html: str, path: Path, *, base: Path) -> None:
     write_bytes(path, HTML(string=html, base_url=str(base)).write_pdf())
 
 
+def _write_report(html: str, folder: Path, stem: str, *, pdf: bool) -> list[Path]:
+    write_bytes(folder / f"{stem}.html", html.encode("utf-8"))
+    written = [folder / f"{stem}.html"]
+    if pdf:
+        write_pdf(html, folder / f"{stem}.pdf", base=folder)
+        written.append(folder / f"{stem}.pdf")
+    return written
+
+
 def build_run_report(root: Path, *, pdf: bool = True) -> list[Path]:
     """Write ``report.html`` (and ``report.pdf``) into the run's output folder."""
-    html = render_run(root)
-    write_bytes(root / "report.html", html.encode("utf-8"))
-    written = [root / "report.html"]
-    if pdf:
-        write_pdf(html, root / "report.pdf", base=root)
-        written.append(root / "report.pdf")
-    return written
+    return _write_report(render_run(root), root, "report", pdf=pdf)
 
 
 def build_campaign_report(out: Path, *, pdf: bool = True) -> list[Path]:
     """Write ``campaign.html`` (and ``campaign.pdf``) into the campaign's output folder."""
-    html = render_campaign(out)
-    write_bytes(out / "campaign.html", html.encode("utf-8"))
-    written = [out / "campaign.html"]
-    if pdf:
-        write_pdf(html, out / "campaign.pdf", base=out)
-        written.append(out / "campaign.pdf")
-    return written
+    return _write_report(render_campaign(out), out, "campaign", pdf=pdf)

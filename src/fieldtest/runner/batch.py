@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import datetime as dt
 import time
-import tomllib
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fieldtest.errors import ConfigError, FieldtestError
-from fieldtest.io.runconfig import _format_error
+from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.store import write_json
 from fieldtest.runner.log import CampaignLog, outcome_line
 from fieldtest.runner.params import campaign_config_for, load_params
@@ -52,11 +51,9 @@ class BatchFile(BaseModel):
 
 def load_batch(path: Path) -> BatchFile:
     """Parse a batch file; relative paths are taken from its folder."""
+    data = read_toml(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
         batch = BatchFile.model_validate(data)
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"cannot be read as TOML: {exc}", file=str(path)) from exc
     except ValidationError as exc:
         raise ConfigError("; ".join(_format_error(e, BatchFile) for e in exc.errors()), file=str(path)) from exc
     base = path.resolve().parent

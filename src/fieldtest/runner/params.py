@@ -15,7 +15,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error
+from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.stages.params import Params
 
 REPO = Path(__file__).resolve().parents[3]
@@ -24,12 +24,7 @@ CAMPAIGNS_DIR = REPO / "configs" / "campaigns"
 
 
 def _load(path: Path) -> dict:
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot be read: {exc.strerror}", file=str(path)) from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"is not valid TOML: {exc}", file=str(path)) from exc
+    data = read_toml(path)
     return data.get("params", data)
 
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import datetime as dt
-import tomllib
 from pathlib import Path
 
 from pydantic import ValidationError
 
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error
+from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.store import write_json
 from fieldtest.io.vehicles import load_vehicle, resolve_vehicle
 from fieldtest.io.writers import FORMATS, SourceData, write_run
@@ -28,10 +27,7 @@ def load_campaign(path: Path) -> list[tuple[Scenario, str]]:
     ConfigError
         When the file is not TOML or a run does not fit the scenario schema.
     """
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"cannot be read as TOML: {exc}", file=str(path)) from exc
+    data = read_toml(path)
     unknown = set(data) - {"defaults", "runs", "description"}
     if unknown:
         raise ConfigError(f"unknown top-level key(s) {sorted(unknown)}; expected [defaults] and [[runs]]", file=str(path))
