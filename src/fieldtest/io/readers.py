@@ -284,7 +284,7 @@ def stream_csv(path: Path, spec: SourceSpec, *, source: str, conversions: list[t
                        *[(pl.col(raw) * scale + offset).alias(name) for raw, name, scale, offset in conversions])
         with atomic_path(target) as tmp:
             try:
-                lf.sink_parquet(tmp, compression="zstd", metadata=metadata)
+                lf.sink_parquet(tmp, compression="lz4", metadata=metadata)
             except pl.exceptions.PolarsError as exc:
                 raise _diagnose_csv(path, spec, columns, exc) from exc
             _check_nulls(tmp, path, columns, conversions, spec)

@@ -120,7 +120,8 @@ def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str
     table = pa.table({name: np.asarray(values) for name, values in columns.items()})
     table = table.replace_schema_metadata({META_KEY: dumps_json(meta).encode("utf-8")})
     with atomic_file(path) as fh:
-        pq.write_table(table, fh, compression="zstd")
+        # lz4: intermediate artefacts are written and read once per stage; speed beats size
+        pq.write_table(table, fh, compression="lz4")
 
 
 def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -132,6 +133,14 @@ def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, 
     table = pq.read_table(path, columns=columns)
     arrays = {name: table.column(name).to_numpy() for name in table.column_names}
     return arrays, read_table_meta(path)
+
+
+def column_reader(path: Path):
+    """A function that reads one column of a Parquet artefact at a time (the file opened once)."""
+    import pyarrow.parquet as pq
+
+    pf = pq.ParquetFile(path)
+    return lambda name: pf.read(columns=[name]).column(name).to_numpy()
 
 
 def read_table_meta(path: Path) -> dict[str, Any]:

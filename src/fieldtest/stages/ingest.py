@@ -13,7 +13,7 @@ from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
 from fieldtest.io.readers import check_file, read_source, stream_csv
 from fieldtest.io.runconfig import SourceSpec
-from fieldtest.io.store import META_KEY, dumps_json, read_table, sha256_file, write_table
+from fieldtest.io.store import META_KEY, column_reader, dumps_json, sha256_file, write_table
 from fieldtest.io.units import signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -74,7 +74,7 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
         meta["start"] = spec.start.isoformat() if spec.start else None
         stream_csv(path, spec, source=source, conversions=[c[1:] for c in conversions], target=target,
                    metadata={META_KEY.decode(): dumps_json(meta)})
-        column = lambda name: read_table(target, [name])[0][name]  # noqa: E731
+        column = column_reader(target)
     else:
         raw = read_source(path, spec, source=source)
         start = spec.start or raw.start
