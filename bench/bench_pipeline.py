@@ -67,7 +67,7 @@ def main() -> None:
 
     print(f"{args.duration_s:g} s run, {n:,} samples per channel on the grid, {mb:.0f} MB of CSV; "
           f"median of {args.repeats}\n")
-    print(f"| stage | median (s) | samples/s | floor | floor (s) | stage / floor |")
+    print("| stage | median (s) | samples/s | floor | floor (s) | stage / floor |")
     print("|---|---:|---:|---|---:|---:|")
     for name, t in stage_t.items():
         floor = floors.get(name)

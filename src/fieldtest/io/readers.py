@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,6 @@ class RawSource:
     time: np.ndarray
     columns: dict[str, np.ndarray]
     start: dt.datetime | None = None
-    notes: list[str] = field(default_factory=list)
 
 
 def read_source(path: Path, spec: SourceSpec, *, source: str) -> RawSource:

@@ -9,7 +9,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from fieldtest.core.signals import SIGNALS, SOURCES, required_signals, signals_for
+from fieldtest.core.signals import SOURCES, required_signals, signals_for
 from fieldtest.errors import ConfigError
 from fieldtest.io.suggest import did_you_mean
 
