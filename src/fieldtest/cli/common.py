@@ -5,10 +5,11 @@ This module imports only click and the standard library, so ``fieldtest --help``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import wraps
 from pathlib import Path
 
@@ -45,6 +46,17 @@ def handle_errors(func: Callable) -> Callable:
             raise click.ClickException(f"{type(exc).__name__}: {exc}") from exc
 
     return wrapper
+
+
+@contextlib.contextmanager
+def usage_errors() -> Iterator[None]:
+    """A bad configuration (no run folders, a bad parameter or coefficients file) is a usage error: exit 2."""
+    from fieldtest.errors import ConfigError
+
+    try:
+        yield
+    except ConfigError as exc:
+        raise click.UsageError(str(exc)) from exc
 
 
 def echo_outcomes(outcomes, *, as_json: bool, verbose: bool, out: Path | None = None) -> None:

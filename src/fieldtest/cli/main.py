@@ -14,6 +14,7 @@ from fieldtest.cli.common import (
     json_option,
     out_option,
     raw_argument,
+    usage_errors,
     verbose_option,
 )
 
@@ -41,25 +42,21 @@ def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json
                 config: Path | None = None, overrides: tuple[str, ...] = (), vehicles_dirs: tuple[Path, ...] = ()
                 ) -> None:
     from fieldtest.cli.progress import Reporter
-    from fieldtest.errors import ConfigError
     from fieldtest.runner.registry import STAGES
     from fieldtest.runner.run import campaign_runs, check_out_dir, process_campaign
 
-    try:
+    with usage_errors():
         check_out_dir(raw, out)  # before anything is written, even the log
         params = _params(config, overrides, raw)
         n_runs = len(campaign_runs(raw))
-    except ConfigError as exc:
-        raise click.UsageError(str(exc)) from exc
     reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGES), verbose=verbose, quiet=as_json)
     outcomes = []
     try:
-        outcomes = process_campaign(raw, out, stages=stages, params=params, jobs=jobs, scheduler=scheduler,
-                                    force=force, force_from=force_from, vehicles_dirs=vehicles_dirs,
-                                    progress=reporter.stage if jobs <= 1 and not scheduler else None,
-                                    on_done=reporter.run_done, campaign=stages is None)
-    except ConfigError as exc:
-        raise click.UsageError(str(exc)) from exc
+        with usage_errors():
+            outcomes = process_campaign(raw, out, stages=stages, params=params, jobs=jobs, scheduler=scheduler,
+                                        force=force, force_from=force_from, vehicles_dirs=vehicles_dirs,
+                                        progress=reporter.stage if jobs <= 1 and not scheduler else None,
+                                        on_done=reporter.run_done, campaign=stages is None)
     finally:
         reporter.close(outcomes)
     reporter.summary_table(outcomes)
@@ -161,15 +158,12 @@ def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...]
     """
     import json
 
-    from fieldtest.errors import ConfigError
     from fieldtest.runner.run import campaign_runs, plan_run
 
-    try:
+    with usage_errors():
         params = _params(config, overrides, raw)
         runs = campaign_runs(raw)
-    except ConfigError as exc:
-        raise click.UsageError(str(exc)) from exc
-    plans = [plan_run(r, out, params=params, force=force, force_from=force_from) for r in runs]
+        plans = [plan_run(r, out, params=params, force=force, force_from=force_from) for r in runs]
     if as_json:
         click.echo(json.dumps([{"run_id": rid, "stages": [{"stage": s, "runs": why is not None, "why": why}
                                                           for s, why in plan]} for rid, plan in plans], indent=2))

@@ -14,6 +14,7 @@ from fieldtest.cli.common import (
     json_option,
     out_option,
     raw_argument,
+    usage_errors,
     verbose_option,
 )
 from fieldtest.cli.main import cli
@@ -78,13 +79,7 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
     """
     from fieldtest.runner.run import predict_campaign
 
-    try:
+    with usage_errors():
         outcomes = predict_campaign(raw, out, coefficients_file=coefficients_file, warning_level=warning_level,
                                     limit=limit)
-    except Exception as exc:
-        from fieldtest.errors import ConfigError
-
-        if isinstance(exc, ConfigError):
-            raise click.UsageError(str(exc)) from exc
-        raise
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

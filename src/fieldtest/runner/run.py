@@ -86,6 +86,16 @@ def _current_outputs(store: RunStore, entry: dict | None) -> dict[str, dict] | N
     return out
 
 
+def _forced_from(pipeline: tuple[Stage, ...], force_from: str | None) -> int:
+    """Index of the first stage ``--from`` forces (past the end when there is none)."""
+    names = [s.name for s in pipeline]
+    if force_from is None:
+        return len(names)
+    if force_from not in names:
+        raise ConfigError(f"--from {force_from!r} is not a stage; the stages are {', '.join(names)}")
+    return names.index(force_from)
+
+
 def _decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[str, dict[str, str]],
             params: dict, *, forced: bool) -> tuple[str | None, dict[str, str], dict]:
     """Why ``stage`` must run (``None``: its lock record holds), and its input fingerprints."""
@@ -114,8 +124,7 @@ def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline
     store = RunStore(out, run_id_of(run_dir, config))
     ctx = RunContext(run_dir=run_dir, config=config, store=store)
     lock = RunLock(store.root)
-    names = [s.name for s in pipeline]
-    forced_from = names.index(force_from) if force_from in names else len(names)
+    forced_from = _forced_from(pipeline, force_from)
     upstream: dict[str, dict[str, str]] = {}
     plan, earlier_runs = [], False
     for i, stage in enumerate(pipeline):
@@ -158,10 +167,7 @@ def process_run(
     """
     params = params or Params()
     wanted = stages or tuple(s.name for s in pipeline)
-    names = [s.name for s in pipeline]
-    if force_from is not None and force_from not in names:
-        raise ConfigError(f"--from {force_from!r} is not a stage; the stages are {', '.join(names)}")
-    forced_from = names.index(force_from) if force_from else len(names)
+    forced_from = _forced_from(pipeline, force_from)
     t0 = time.perf_counter()
     try:
         config = load_run_config(run_dir)
