@@ -8,7 +8,7 @@ import numpy as np
 from scipy import optimize
 
 from fieldtest.core.vehicle import Vehicle
-from fieldtest.sim.dynamics import HalfVehicle
+from fieldtest.sim.dynamics import HalfVehicle, overturning
 from fieldtest.sim.wind import Gusts, aero_loads
 
 SFREQ_HZ = 260.0
@@ -32,11 +32,8 @@ def peak_D(vehicle: Vehicle, *, train_speed_kmh: float, gust_peak_ms: float, win
     gust = Gusts(mean_ms=mean_fraction * gust_peak_ms, peaks_ms=(gust_peak_ms,), first_s=4.0, ramp_mean_s=2.0)
     t = np.arange(int(10.0 * SFREQ_HZ)) / SFREQ_HZ
     loads = aero_loads(gust.speed(t), train_speed_mps=v, aero=vehicle.aero, wind_angle_deg=wind_angle_deg)
-    hv = HalfVehicle.build(vehicle, speed_mps=v)
-    u = np.column_stack([loads["F_y"] / 2, loads["M_x"] / 2, np.zeros_like(t), np.zeros_like(t)])
-    x, xdot = hv.simulate(u, sfreq_hz=SFREQ_HZ)
-    f = hv.wheel_forces(x, xdot, loads["F_z"] / 2)
-    return float(np.max(np.abs((f["P_lee"] - f["P_wind"]) / (f["P_lee"] + f["P_wind"]))))
+    _, _, forces = HalfVehicle.build(vehicle, speed_mps=v).respond(loads, sfreq_hz=SFREQ_HZ)
+    return float(np.max(np.abs(overturning(forces))))
 
 
 def characteristic_wind_curve(vehicle: Vehicle, speeds_kmh: np.ndarray, *, limit: float = 0.8,

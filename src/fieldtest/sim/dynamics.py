@@ -175,6 +175,21 @@ class HalfVehicle:
         xdot = x @ A.T + u @ B.T
         return x, xdot
 
+    def respond(self, loads: dict[str, np.ndarray], *, sfreq_hz: float, y_t: np.ndarray | None = None,
+                v_t: np.ndarray | None = None, moment_factor: np.ndarray | float = 1.0
+                ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Response to whole-car-body aerodynamic loads (this bogie carries half of them).
+
+        ``y_t``, ``v_t``: track lateral irregularity and its rate (default none);
+        ``moment_factor`` scales the rolling moment. Returns the state, its derivative and the
+        wheel forces of :meth:`wheel_forces`.
+        """
+        zero = np.zeros_like(loads["F_y"])
+        u = np.column_stack([loads["F_y"] / 2, loads["M_x"] * moment_factor / 2,
+                             zero if y_t is None else y_t, zero if v_t is None else v_t])
+        x, xdot = self.simulate(u, sfreq_hz=sfreq_hz)
+        return x, xdot, self.wheel_forces(x, xdot, loads["F_z"] / 2)
+
     # --- wheel–rail forces -------------------------------------------------------------
 
     def wheel_forces(self, x: np.ndarray, xdot: np.ndarray, F_z: np.ndarray) -> dict[str, np.ndarray]:
@@ -209,3 +224,8 @@ class HalfVehicle:
             "Q_wind": Q_total * P_wind / total,
             "delta_p": delta_p,
         }
+
+
+def overturning(forces: dict[str, np.ndarray]) -> np.ndarray:
+    """D of the simulated wheelset, leeward positive."""
+    return (forces["P_lee"] - forces["P_wind"]) / (forces["P_lee"] + forces["P_wind"])

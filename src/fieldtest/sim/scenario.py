@@ -19,7 +19,7 @@ from fieldtest.core.models import MODELS, least_squares
 from fieldtest.core.peaks import cerr, largest_peaks
 from fieldtest.core.sync import explained_lag, physical_lag
 from fieldtest.core.vehicle import Vehicle
-from fieldtest.sim.dynamics import HalfVehicle
+from fieldtest.sim.dynamics import HalfVehicle, overturning
 from fieldtest.sim.wind import Gusts, aero_loads, case, field_wind, turbulence
 
 #: The pipeline's default low-pass cut-offs, which the ground truth uses too.
@@ -199,9 +199,7 @@ def simulate_run(vehicle: Vehicle, scn: Scenario) -> SimulatedRun:
     y_t, v_t = _irregularity(t, rng, speed_mps=v, rms_m=scn.artefacts.irregularity_rms_m, sfreq_hz=fs)
     hv = HalfVehicle.build(vehicle, speed_mps=v)
     wobble = 1.0 + turbulence(t, rng, intensity=scn.moment_fluctuation, mean_ms=1.0, time_scale_s=2.0)
-    u = np.column_stack([loads["F_y"] / 2, loads["M_x"] * wobble / 2, y_t, v_t])  # half a car-body per bogie
-    x, xdot = hv.simulate(u, sfreq_hz=fs)
-    forces = hv.wheel_forces(x, xdot, loads["F_z"] / 2)
+    x, xdot, forces = hv.respond(loads, sfreq_hz=fs, y_t=y_t, v_t=v_t, moment_factor=wobble)
     g = vehicle.geometry
     phi_c, phi_b = x[:, 1], x[:, 3]
     delta_s = x[:, 0] + (g.secondary_height_m - g.carbody_cg_height_m) * phi_c - x[:, 2] \
@@ -213,7 +211,7 @@ def simulate_run(vehicle: Vehicle, scn: Scenario) -> SimulatedRun:
         "lateral_m": delta_s + forces["delta_p"] + (x[:, 4] - y_t),
         "ay_bogie_mps2": xdot[:, 7],
         "ay_wheelset_mps2": xdot[:, 9],
-        "D": (forces["P_lee"] - forces["P_wind"]) / (forces["P_lee"] + forces["P_wind"]),
+        "D": overturning(forces),
     }
     truth = _truth(scn, hv, t, clean, fs)
     art = scn.artefacts
