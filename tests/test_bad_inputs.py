@@ -12,7 +12,7 @@ from fieldtest.errors import ConfigError, IngestError, UnitError
 from fieldtest.io.runconfig import load_run_config
 from fieldtest.runner.run import process_run
 from fieldtest.stages.base import RunContext
-from fieldtest.stages.ingest import ingest_source
+from fieldtest.stages.ingest import check_source, write_source
 from fieldtest.stages.params import IngestParams
 from fieldtest.io.store import RunStore
 
@@ -24,7 +24,7 @@ def run(tmp_path):
 
 def _ingest(run, tmp_path, source="posture"):
     ctx = RunContext(run_dir=run, config=load_run_config(run), store=RunStore(tmp_path / "out", "R01"))
-    return ingest_source(ctx, source, IngestParams())
+    return check_source(write_source(ctx, source, IngestParams()), IngestParams())
 
 
 def _edit_toml(run, old, new):

@@ -29,7 +29,9 @@ def channel_problems(signal: str, x: np.ndarray, *, unit_label: str, min_clip_ru
     Flat and clipped are checked only for :data:`DYNAMIC` signals (a constant speed or wind
     direction is fine). ``x`` is in internal units; ``unit_label`` names the declared unit.
     """
-    finite = x[np.isfinite(x)]
+    is_finite = np.isfinite(x)
+    finite = x if is_finite.all() else x[is_finite]  # no copy of a clean channel: long logs stay lean
+    del is_finite
     if finite.size < 2:
         return []
     out = []
@@ -38,20 +40,25 @@ def channel_problems(signal: str, x: np.ndarray, *, unit_label: str, min_clip_ru
     if dynamic and hi == lo:
         return [f"{signal} is flat at {lo:g} for the whole record (a dead sensor?)"]
     for value, side in ((hi, "maximum"), (lo, "minimum")) if dynamic else ():
-        at = np.isclose(x, value, rtol=0, atol=1e-12 * max(1.0, abs(value)))
-        n = int(at.sum())
-        if n >= max(min_clip_run, min_clip_fraction * x.size) and _longest_run(at) >= min_clip_run:
+        at = x == value  # value is the extreme itself, so equality is exact
+        n = int(np.count_nonzero(at))
+        if n < max(min_clip_run, min_clip_fraction * x.size):
+            continue
+        longest = _longest_run(at)
+        if longest >= min_clip_run:
             out.append(f"{signal} sits at its {side} {value:g} in {n} samples ({n / x.size:.1%}), "
-                       f"in runs of up to {_longest_run(at)}: clipped (saturated) at the sensor's range?")
-    peak = float(np.max(np.abs(finite)))
+                       f"in runs of up to {longest}: clipped (saturated) at the sensor's range?")
+    peak = max(abs(lo), abs(hi))
     limit = PLAUSIBLE_MAX.get(signal)
     if limit is not None and peak > limit:
         out.append(f"{signal} reaches {peak:.4g} in internal units, implausible for a declared unit of "
                    f"{unit_label!r} (expected at most {limit:g}); is the unit right?")
     typical = PLAUSIBLE_MIN_TYPICAL.get(signal)
-    if typical is not None and float(np.median(np.abs(finite))) < typical:
-        out.append(f"{signal} has a median of {float(np.median(np.abs(finite))):.4g} N, far below a wheel load; "
-                   f"is the declared unit {unit_label!r} right?")
+    if typical is not None:
+        median = float(np.median(np.abs(finite), overwrite_input=True))
+        if median < typical:
+            out.append(f"{signal} has a median of {median:.4g} N, far below a wheel load; "
+                       f"is the declared unit {unit_label!r} right?")
     return out
 
 

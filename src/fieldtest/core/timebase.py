@@ -84,7 +84,8 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
             value=float(t[i + 1]),
             hint=hint,
         )
-    step = float(np.median(dt))
+    step = float(np.median(dt, overwrite_input=True))  # sorts dt in place: no copy of a long column
+    dt = np.diff(t)
     gap_idx = np.flatnonzero(dt > gap_factor * step)
     gaps = [Gap(float(t[i]), float(t[i + 1]), int(round(dt[i] / step)) - 1) for i in gap_idx]
     rate = 1.0 / step

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,12 +43,24 @@ def _conversions(spec: SourceSpec, where: dict) -> list[tuple[str, str, str, flo
     return out
 
 
-def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[dict, list[str]]:
-    """Read one source and write ``ingest/<source>.parquet``; return its metadata and warnings.
+@dataclass
+class _Written:
+    """A source converted to ``ingest/<source>.parquet``, waiting for its checks."""
+
+    source: str
+    spec: SourceSpec
+    path: Path
+    target: Path
+    conversions: list[tuple[str, str, str, float, float]]
+    digest: str
+    start: str | None
+
+
+def write_source(ctx: RunContext, source: str, params: IngestParams) -> _Written:
+    """Read one source, convert its units and write ``ingest/<source>.parquet``.
 
     CSV is parsed in one streaming pass straight into the Parquet file, so memory stays far
-    below the size of the data; the checks then read the Parquet one column at a time.
-    Binary formats are read whole by their libraries and written out.
+    below the size of the data. Binary formats are read whole by their libraries.
     """
     spec = ctx.config.sources[source]
     path = source_path(ctx.run_dir, spec, source)
@@ -74,7 +87,6 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
         meta["start"] = spec.start.isoformat() if spec.start else None
         stream_csv(path, spec, source=source, conversions=[c[1:] for c in conversions], target=target,
                    metadata={META_KEY.decode(): dumps_json(meta)})
-        column = column_reader(target)
     else:
         raw = read_source(path, spec, source=source)
         start = spec.start or raw.start
@@ -82,15 +94,25 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
         columns = {TIME_COLUMN: raw.time,
                    **{name: raw.columns[col] * scale + offset for _, col, name, scale, offset in conversions}}
         write_table(target, columns, meta)
-        column = columns.__getitem__
+    return _Written(source, spec, path, target, conversions, digest, meta["start"])
+
+
+def check_source(written: _Written, params: IngestParams) -> tuple[dict, list[str]]:
+    """Check a written source one column at a time: its time base, then each channel.
+
+    Returns the source's quality record and its warnings. A bad time column removes the
+    Parquet file again and raises.
+    """
+    source, spec = written.source, written.spec
+    column = column_reader(written.target)
     try:
         timebase = check_time(column(TIME_COLUMN), nominal_rate_hz=params.nominal_rate_hz, gap_factor=params.gap_factor)
     except IngestError as exc:
-        target.unlink(missing_ok=True)
-        raise exc.within(**where, column=spec.time or "(waveform timing)") from exc
+        written.target.unlink(missing_ok=True)
+        raise exc.within(file=str(written.path), source=source, column=spec.time or "(waveform timing)") from exc
 
     warnings = []
-    for signal, col, name, _, _ in conversions:
+    for signal, col, name, _, _ in written.conversions:
         values = column(name)
         bad = int(np.count_nonzero(~np.isfinite(values)))
         if bad:
@@ -110,17 +132,20 @@ def ingest_source(ctx: RunContext, source: str, params: IngestParams) -> tuple[d
             f"{source}: {len(timebase.gaps)} gap(s) in the time column, {timebase.missing_samples} sample(s) "
             f"missing; the longest is {longest.end_s - longest.start_s:.3f} s at {longest.start_s:.3f} s"
         )
-    return {"file": spec.file, "sha256": digest, "start": meta["start"], "timebase": timebase.to_dict()}, warnings
+    info = {"file": spec.file, "sha256": written.digest, "start": written.start, "timebase": timebase.to_dict()}
+    return info, warnings
 
 
 def run(ctx: RunContext, params: IngestParams) -> StageOutput:
     out = StageOutput()
     quality = {}
-    for source in ctx.config.sources:
-        if params.only is not None and source not in params.only:
-            continue
-        info, warnings = ingest_source(ctx, source, params)
-        quality[source] = info
+    # every source is written before any is checked: the parser's buffers and the checks'
+    # arrays are then never held at the same time, which keeps the peak memory of long logs down
+    written = [write_source(ctx, source, params) for source in ctx.config.sources
+               if params.only is None or source in params.only]
+    for item in written:
+        info, warnings = check_source(item, params)
+        quality[item.source] = info
         out.inputs[info["file"]] = info["sha256"]
         out.warnings.extend(warnings)
     out.results["quality"] = quality
