@@ -67,23 +67,27 @@ def resample(t: np.ndarray, columns: dict[str, np.ndarray], grid: np.ndarray, *,
     resampled, valid
     """
     t = np.asarray(t, dtype=float)
-    right = np.searchsorted(t, grid, side="left")
+    # the interpolation weights depend on the times only: find them once for every column
+    left = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 2)  # t[left] <= g < t[left + 1]
+    right = left + 1
+    span = t[right] - t[left]
+    weight = (grid - t[left]) / span
+    at_left, at_right = grid == t[left], grid == t[right]
+    hits = np.flatnonzero(at_left | at_right)  # a grid point on a sample needs only that sample
+    hit_source = np.where(at_left, left, right)[hits]
     inside = (grid >= t[0]) & (grid <= t[-1])
-    r = np.clip(right, 1, t.size - 1)
-    l = r - 1
-    exact = inside & (t[np.clip(right, 0, t.size - 1)] == grid)
-    span = t[r] - t[l]
-    valid = inside & ((span <= max_gap_s + 1e-12) | exact)
+    valid = inside & ((span <= max_gap_s + 1e-12) | at_left | at_right)
     out = {}
     for name, values in columns.items():
         v = np.asarray(values, dtype=float)
-        finite = np.isfinite(v)
-        ok = valid & ((finite[l] & finite[r]) | (exact & finite[np.clip(right, 0, t.size - 1)]))
-        y = np.interp(grid, t, np.where(finite, v, 0.0))
-        out[name] = np.where(ok, y, np.nan)
-        valid = valid & ok
-    for name in out:
-        out[name] = np.where(valid, out[name], np.nan)
+        lo = v[left]
+        with np.errstate(invalid="ignore"):  # non-finite next to a non-finite sample
+            y = lo + weight * (v[right] - lo)
+        y[hits] = v[hit_source]
+        valid &= np.isfinite(y)
+        out[name] = y
+    for y in out.values():
+        np.copyto(y, np.nan, where=~valid)
     return out, valid
 
 

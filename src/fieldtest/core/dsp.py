@@ -106,8 +106,11 @@ def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") 
 
 
 def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spectrum:
-    """Welch power spectral density (unit²/Hz) for long records, Hann segments with 50 % overlap."""
-    x = detrend(x)
+    """Welch power spectral density (unit²/Hz) for long records, Hann segments with 50 % overlap.
+
+    Each segment loses its own mean and linear trend, which also removes the record's.
+    """
+    x = np.asarray(x, dtype=float)
     nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
     nfft = sp_fft.next_fast_len(nperseg, real=True)
     f, p = sp_signal.welch(x, fs=sfreq_hz, nperseg=nperseg, nfft=nfft, detrend="linear")
