@@ -127,6 +127,19 @@ def test_resample_marks_gaps_and_bridges_short_ones():
     np.testing.assert_allclose(out["x"][valid], np.sin(grid[valid]), atol=1e-5)
 
 
+
+def test_resample_is_exact_on_samples_and_linear_between():
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    x = np.array([1.0, 3.0, np.nan, 7.0, np.inf])
+    y = np.array([0.0, 2.0, 4.0, 6.0, 8.0])
+    grid = np.array([0.0, 0.25, 1.0, 1.5, 3.0, 3.5, 4.0])
+    out, valid = resample(t, {"x": x, "y": y}, grid, max_gap_s=1.0)
+    # a grid point on a sample needs only that sample; between two, both must be finite
+    assert valid.tolist() == [True, True, True, False, True, False, False]
+    np.testing.assert_array_equal(out["x"][valid], [1.0, 1.5, 3.0, 7.0])
+    np.testing.assert_array_equal(out["y"][valid], [0.0, 0.5, 2.0, 6.0])
+    assert np.isnan(out["y"][~valid]).all()  # invalid in one column: invalid in all
+
 def test_welch_psd_integrates_to_the_variance():
     fs = 260.0
     x = np.random.default_rng(5).standard_normal(int(600 * fs))
