@@ -136,6 +136,13 @@ def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, 
     return arrays, read_table_meta(path)
 
 
+def table_columns(path: Path) -> list[str]:
+    """The column names of a Parquet artefact, without reading its data."""
+    import pyarrow.parquet as pq
+
+    return pq.read_schema(path).names
+
+
 def column_reader(path: Path):
     """A function that reads one column of a Parquet artefact at a time (the file opened once)."""
     import pyarrow as pa

@@ -19,7 +19,7 @@ from fieldtest import __version__
 from fieldtest.core import indices
 from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.io.store import read_table, write_bytes
+from fieldtest.io.store import read_table, table_columns, write_bytes
 from fieldtest.report import figures
 
 TEMPLATES = Path(__file__).parent / "templates"
@@ -57,8 +57,12 @@ def _summary(root: Path, stage: str) -> dict:
 
 
 def _optional_table(path: Path, columns: list[str] | None = None):
+    """The artefact's ``columns`` that it has (all when None), or ``(None, {})`` without the file."""
     if not path.is_file():
         return None, {}
+    if columns is not None:
+        present = set(table_columns(path))
+        columns = [c for c in columns if c in present]
     return read_table(path, columns)
 
 
@@ -75,9 +79,9 @@ def run_context(root: Path) -> dict:
     figs: dict[str, str | None] = dict.fromkeys(
         ("alignment", "time_histories", "spectra", "fit_overlay", "scatter", "cerr"))
 
-    aligned, a_meta = _optional_table(root / "sync" / "aligned.parquet")
-    wheel, _ = _optional_table(root / "ingest" / "wheelset.parquet")
-    post, _ = _optional_table(root / "ingest" / "posture.parquet")
+    aligned, a_meta = _optional_table(root / "sync" / "aligned.parquet", [TIME_COLUMN, "valid", "D", "roll_deg"])
+    wheel, _ = _optional_table(root / "ingest" / "wheelset.parquet", [TIME_COLUMN, "P_left_N", "P_right_N"])
+    post, _ = _optional_table(root / "ingest" / "posture.parquet", [TIME_COLUMN, "roll_deg"])
     lee = run_meta.get("leeward_side", "right")
     if aligned is not None and wheel is not None and post is not None:
         fs = a_meta["grid_rate_hz"]
@@ -94,7 +98,8 @@ def run_context(root: Path) -> dict:
             {"t_D": aligned[TIME_COLUMN], "D": D_al, "t_roll": aligned[TIME_COLUMN],
              "roll": smooth(aligned["roll_deg"], valid)}, center_s=center)
 
-    filt, _ = _optional_table(root / "filter" / "filtered.parquet")
+    filt, _ = _optional_table(root / "filter" / "filtered.parquet",
+                             [TIME_COLUMN, "valid", "roll_deg", "lateral_m", "D", "QP_lee", "QP_wind"])
     if filt is not None:
         ok = filt["valid"].astype(bool)
         series = {"roll": np.where(ok, filt["roll_deg"], np.nan), "lateral": np.where(ok, filt["lateral_m"], np.nan),
@@ -111,7 +116,7 @@ def run_context(root: Path) -> dict:
         dominant = {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()}
         figs["spectra"] = figures.spectra(freq, amp, dominant, amp_meta.get("units", {}))
 
-    pred, _ = _optional_table(root / "fit" / "predicted.parquet")
+    pred, _ = _optional_table(root / "fit" / "predicted.parquet", [TIME_COLUMN, "valid", "D", *MODEL_ORDER])
     if pred is not None:
         ok = pred["valid"].astype(bool)
         D = np.where(ok, pred["D"], np.nan)

@@ -98,7 +98,8 @@ def spectra(freq: np.ndarray, amps: dict[str, np.ndarray], dominant: dict[str, f
     fig, axes = _figure(1.7 * nrows + 0.3, nrows, ncols)
     band = freq <= fmax_hz
     for ax, key in zip(axes.flat, keys, strict=False):
-        ax.plot(freq[band], amps[key][band], color=COLORS.get(key, "#333333"), linewidth=0.8)
+        # an hour's spectrum has ~20,000 bins below fmax: the envelope keeps every peak's height
+        _line(ax, freq[band], amps[key][band], color=COLORS.get(key, "#333333"))
         f0 = dominant.get(key)
         if f0 is not None:
             ax.axvline(f0, color=COLORS["limit"], linewidth=0.8, linestyle=":")
