@@ -143,16 +143,23 @@ class DominantFrequency:
         }
 
 
-def _refine(spec: np.ndarray, k: int) -> tuple[float, float]:
-    """Offset in bins and amplitude of a peak, by a parabola through the log-amplitudes."""
-    if k <= 0 or k >= spec.size - 1:
-        return 0.0, float(spec[k])
-    a, b, c = np.log(np.maximum(spec[k - 1 : k + 2], np.finfo(float).tiny))
+def _refine(spec: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets in bins and amplitudes of the peaks at bins ``k``, by a parabola through the log-amplitudes.
+
+    A peak at either end of the spectrum, or where the parabola does not open downwards,
+    keeps its bin and amplitude.
+    """
+    k = np.asarray(k, dtype=int)
+    delta, amp = np.zeros(k.size), spec[k].astype(float)
+    inner = (k > 0) & (k < spec.size - 1)
+    ki = k[inner]
+    a, b, c = (np.log(np.maximum(spec[ki + d], np.finfo(float).tiny)) for d in (-1, 0, 1))
     denom = a - 2 * b + c
-    if denom >= 0:
-        return 0.0, float(spec[k])
-    delta = 0.5 * (a - c) / denom
-    return float(delta), float(np.exp(b - 0.25 * (a - c) * delta))
+    ok = denom < 0
+    d = np.where(ok, 0.5 * (a - c) / np.where(ok, denom, -1.0), 0.0)
+    delta[inner] = d
+    amp[inner] = np.where(ok, np.exp(b - 0.25 * (a - c) * d), spec[ki])
+    return delta, amp
 
 
 def dominant_frequency(spectrum: Spectrum, *, band_hz: tuple[float, float] = (0.2, 5.0),
@@ -170,16 +177,19 @@ def dominant_frequency(spectrum: Spectrum, *, band_hz: tuple[float, float] = (0.
     if not (0 <= lo < hi):
         raise SignalError(f"band_hz ({lo:g}, {hi:g}) must satisfy 0 <= low < high")
     f, a = spectrum.freq_hz, spectrum.amplitude
-    peaks, _ = sp_signal.find_peaks(a)
+    # local maxima inside the band; the bins either side of it only decide whether its edge bins are maxima
+    first, last = np.searchsorted(f, lo, side="left"), np.searchsorted(f, hi, side="right")
+    start = max(first - 1, 0)
+    peaks, _ = sp_signal.find_peaks(a[start : last + 1])
+    peaks = peaks + start
     peaks = peaks[(f[peaks] >= lo) & (f[peaks] <= hi)]
     if peaks.size == 0 or not np.any(a[peaks] > 0):
         return None
     df = spectrum.resolution_hz
-    refined = []
-    for k in peaks:
-        delta, amp = _refine(a, int(k))
-        refined.append(Peak(float(f[k] + delta * df), amp))
-    refined = sorted(refined, key=lambda p: p.amplitude, reverse=True)[: n_next + 1]
+    delta, amp = _refine(a, peaks)
+    order = np.argsort(-amp, kind="stable")[: n_next + 1]
+    refined = [Peak(float(f[k] + dk * df), float(ak)) for k, dk, ak in zip(peaks[order], delta[order], amp[order],
+                                                                          strict=True)]
     best = refined[0]
     return DominantFrequency(best.freq_hz, best.amplitude, df, (float(lo), float(hi)), refined[1:])
 
