@@ -44,7 +44,7 @@ def _conversions(spec: SourceSpec, where: dict) -> list[tuple[str, str, str, flo
 
 
 @dataclass
-class _Written:
+class WrittenSource:
     """A source converted to ``ingest/<source>.parquet``, waiting for its checks."""
 
     source: str
@@ -56,7 +56,7 @@ class _Written:
     start: str | None
 
 
-def write_source(ctx: RunContext, source: str, params: IngestParams) -> _Written:
+def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenSource:
     """Read one source, convert its units and write ``ingest/<source>.parquet``.
 
     CSV is parsed in one streaming pass straight into the Parquet file, so memory stays far
@@ -94,10 +94,10 @@ def write_source(ctx: RunContext, source: str, params: IngestParams) -> _Written
         columns = {TIME_COLUMN: raw.time,
                    **{name: raw.columns[col] * scale + offset for _, col, name, scale, offset in conversions}}
         write_table(target, columns, meta)
-    return _Written(source, spec, path, target, conversions, digest, meta["start"])
+    return WrittenSource(source, spec, path, target, conversions, digest, meta["start"])
 
 
-def check_source(written: _Written, params: IngestParams) -> tuple[dict, list[str]]:
+def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, list[str]]:
     """Check a written source one column at a time: its time base, then each channel.
 
     Returns the source's quality record and its warnings. A bad time column removes the
