@@ -75,7 +75,7 @@ def main() -> None:
     if len(rows) >= 3:
         (_, fixed), (a, b) = (rows[0]["log"], rows[0]["peak_mb"]), (rows[-2], rows[-1])
         slope = (b["peak_mb"] - a["peak_mb"]) / (b["data_mb"] - a["data_mb"])
-        print(f"\nfixed part (1 min log): {fixed:,.0f} MB; growth between {a['log']} and {b['log']}: "
+        print(f"\n1 min log (mostly the libraries): {fixed:,.0f} MB; growth between {a['log']} and {b['log']}: "
               f"{slope:.2f} MB per MB of float64 data")
     if args.json:
         print(json.dumps(rows))
