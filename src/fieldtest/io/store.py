@@ -8,6 +8,7 @@ either the old file or nothing, never a half-written file that looks complete.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -168,13 +169,20 @@ def read_table_meta(path: Path) -> dict[str, Any]:
     return json.loads(raw)
 
 
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """``sha256:<hex>`` of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(chunk), b""):
-            digest.update(block)
-    return f"sha256:{digest.hexdigest()}"
+def sha256_file(path: Path) -> str:
+    """``sha256:<hex>`` of a file, read in chunks.
+
+    Remembered for the process by path, size, modification time and inode (the assumption
+    DVC makes too), so the runner's check of a raw file and ingest's provenance read it once.
+    """
+    st = path.stat()
+    return _sha256(str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+
+
+@functools.lru_cache(maxsize=1024)
+def _sha256(path: str, size: int, mtime_ns: int, inode: int) -> str:
+    with open(path, "rb") as fh:
+        return f"sha256:{hashlib.file_digest(fh, 'sha256').hexdigest()}"
 
 
 class RunStore:
