@@ -29,3 +29,24 @@ def simple_sources(*, duration_s: float = 20.0, rate_hz: float = 260.0, C: float
 def write_simple_run(folder: Path, fmt: str = "csv", **kwargs) -> Path:
     """Write :func:`simple_sources` as a run folder in ``fmt``."""
     return write_run(folder, simple_sources(**kwargs), fmt=fmt, vehicle="crh2-paper", run_id=folder.name)
+
+
+def csv_to_table(path: Path, spec, conversions: list[tuple[str, str, float, float]] | None = None) -> dict:
+    """Stream a CSV source into Parquet as ingest does (layout first, then the parse) and read it back."""
+    from fieldtest.io.readers import csv
+    from fieldtest.io.store import read_table
+
+    if conversions is None:
+        conversions = [(c.column, c.column.strip(), 1.0, 0.0) for c in spec.channels.values()]
+    target = path.with_suffix(".parquet")
+    layout = csv.open_csv(path, spec)
+    csv.stream(path, spec, layout, conversions=conversions, target=target, metadata={})
+    return read_table(target)[0]
+
+
+def read_binary(path: Path, spec):
+    """Read a binary source's channels as ingest does (every channel of the spec, in order)."""
+    from fieldtest.io.readers import Wanted, read_source
+
+    wanted = list(dict.fromkeys(Wanted(c.column, c.group) for c in spec.channels.values()))
+    return read_source(path, spec, wanted, source="posture")

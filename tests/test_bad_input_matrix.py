@@ -132,13 +132,13 @@ FAILED = {
     "TYPES": "train_speed_kmh",
     "KEYS": "unknown key 'vehicel'. Did you mean 'vehicle'?",
     "NOSECT": "missing section [sources.posture]",
+    "UNITS": "implausible for a declared unit of 'm'",
 }
 WARNED = {
     "NANS": "are not finite",
     "CLIP": "clipped (saturated)",
     "UNLOAD": "D is undefined there",
     "RATE": "measured sample rate 200.00 Hz",
-    "UNITS": "implausible for a declared unit of 'm'",
 }
 
 

@@ -8,16 +8,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fieldtest.errors import ConfigError, FieldtestError
-from fieldtest.io.readers import stream_csv
-from fieldtest.io.store import read_table
+from synth import csv_to_table
+
 from fieldtest.io.runconfig import SourceSpec, parse_run_config
+
 
 def read_source(path, spec, source):
     """Stream a CSV into Parquet, as ingest does, and read it back."""
-    target = path.with_suffix(".parquet")
-    stream_csv(path, spec, source=source, target=target, metadata={},
-               conversions=[("roll_deg", "roll_deg", 1.0, 0.0), ("lat", "lateral_m", 0.001, 0.0)])
-    return read_table(target)[0]
+    return csv_to_table(path, spec, [("roll_deg", "roll_deg", 1.0, 0.0), ("lat", "lateral_m", 0.001, 0.0)])
 
 
 SPEC = SourceSpec(format="csv", file="x.csv", time="time_s",

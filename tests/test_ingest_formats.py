@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synth import P_STATIC_N, write_simple_run
+from daq import nptdms_data
+from synth import P_STATIC_N, csv_to_table, read_binary, write_simple_run
 
-from fieldtest.io.readers import read_source, stream_csv
 from fieldtest.io.runconfig import SourceSpec, load_run_config
 from fieldtest.io.store import read_table
 from fieldtest.runner.run import process_run
@@ -61,11 +61,7 @@ def test_european_csv_has_its_dialect(tmp_path):
     assert (spec.delimiter, spec.decimal, spec.skip_rows) == (";", ",", 2)
 
 
-def _stream(path, spec):
-    target = path.with_suffix(".parquet")
-    conversions = [(c.column, c.column, 1.0, 0.0) for c in spec.channels.values()]
-    stream_csv(path, spec, source="posture", conversions=conversions, target=target, metadata={})
-    return read_table(target)[0]
+_stream = csv_to_table
 
 
 def test_csv_with_bom_comments_and_latin1(tmp_path):
@@ -82,41 +78,11 @@ def test_csv_with_bom_comments_and_latin1(tmp_path):
     np.testing.assert_array_equal(_stream(path, spec)["roll"], [1.0, 2.0])
 
 
-def _nptdms_data(name: str) -> Path:
-    import nptdms
-
-    path = Path(nptdms.__file__).parent / "test" / "data" / name
-    if not path.is_file():
-        pytest.skip(f"this npTDMS build does not ship {name}")
-    return path
-
-
-def test_real_tdms_with_waveform_timing():
-    # written by LabVIEW, not by fieldtest: two 1 kHz channels in group "Measured Data"
-    path = _nptdms_data("big_endian.tdms")
-    spec = SourceSpec(format="tdms", file=path.name, group="Measured Data",
-                      channels={"roll": {"column": "Amplitude sweep", "unit": "deg"},
-                                "yaw": {"column": "Phase sweep", "unit": "deg"}})
-    raw = read_source(path, spec, source="posture")
-    assert raw.time.size == raw.columns["Amplitude sweep"].size == 3500
-    np.testing.assert_allclose(np.diff(raw.time), 0.001)
-    assert raw.time[0] == 0.0
-    assert raw.start is None  # NI_ExpIsRelativeTime: the 1904 epoch is not a wall-clock time
-
-
 def test_real_tdms_wrong_group_gets_a_hint():
     from fieldtest.errors import IngestError
 
-    path = _nptdms_data("big_endian.tdms")
+    path = nptdms_data("big_endian.tdms")
     spec = SourceSpec(format="tdms", file=path.name, group="Measured",
                       channels={"roll": {"column": "Amplitude sweep", "unit": "deg"}})
     with pytest.raises(IngestError, match=r"no channel group 'Measured'\. Did you mean 'Measured Data'"):
-        read_source(path, spec, source="posture")
-
-
-def test_real_tdms_absolute_start_is_read():
-    path = _nptdms_data("raw_timestamps.tdms")
-    spec = SourceSpec(format="tdms", file=path.name, channels={"roll": {"column": "Untitled", "unit": "deg"}})
-    raw = read_source(path, spec, source="posture")
-    assert raw.time.size == 128
-    assert raw.start is not None and raw.start.year == 2024
+        read_binary(path, spec)

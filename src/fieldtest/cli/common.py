@@ -26,6 +26,18 @@ out_option = click.option(
 raw_argument = click.argument("raw", type=click.Path(exists=True, file_okay=False, path_type=Path))
 
 
+@contextlib.contextmanager
+def quiet_libraries(verbose: bool) -> Iterator[None]:
+    """Without --verbose, stderr carries fieldtest's own lines only: no RuntimeWarning, no library log lines."""
+    if verbose:
+        yield
+        return
+    from fieldtest.io.readers.base import quiet
+
+    with quiet("asammdf", "nptdms", "fontTools", "weasyprint", "distributed"):
+        yield
+
+
 def handle_errors(func: Callable) -> Callable:
     """Turn fieldtest errors into ``Error: ...`` and exit 1; tracebacks only with --verbose."""
 
@@ -35,7 +47,8 @@ def handle_errors(func: Callable) -> Callable:
 
         verbose = kwargs.get("verbose", False)
         try:
-            return func(*args, **kwargs)
+            with quiet_libraries(verbose):
+                return func(*args, **kwargs)
         except FieldtestError as exc:
             if verbose:
                 traceback.print_exc()

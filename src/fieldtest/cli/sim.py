@@ -40,7 +40,7 @@ def simulate(out_dir: Path, scenario_file: Path | None, case: str, speed_kmh: fl
              as_json: bool, verbose: bool) -> None:
     """Simulate field-test runs with known truth into OUT_DIR.
 
-    Each run becomes OUT_DIR/<run_id>/ (a run folder per DATA_CONTRACT.md) and its ground
+    Each run becomes OUT_DIR/<run_id>/ (a run folder as docs/run-toml.md describes it) and its ground
     truth OUT_DIR/truth/<run_id>.json (clock offset and drift, clean-signal coefficients,
     modal frequencies, spectral peaks, peaks of D and their CerrD). Same seed, same bytes.
 

@@ -91,6 +91,20 @@ def resample(t: np.ndarray, columns: dict[str, np.ndarray], grid: np.ndarray, *,
     return out, valid
 
 
+def bridge_limit_s(t: np.ndarray, max_gap_samples: int) -> float:
+    """The longest span between two samples of ``t`` that :func:`resample` may interpolate across.
+
+    Up to ``max_gap_samples`` missing samples are bridged, counted in the source's own
+    sample steps (its median step), so a 50 Hz camera and a 260 Hz DAQ both lose exactly
+    the gaps they really have. Half a step more allows for jitter.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size < 2:
+        return 0.0
+    step = float(np.median(np.diff(t)))
+    return (max_gap_samples + 1.5) * step
+
+
 def segments(valid: np.ndarray) -> list[tuple[int, int]]:
     """``[start, stop)`` index pairs of the runs of True in ``valid``."""
     v = np.concatenate([[False], np.asarray(valid, dtype=bool), [False]])

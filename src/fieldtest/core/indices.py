@@ -1,7 +1,7 @@
 """Safety indices of the instrumented wheelset and the suspension kinematics of Eqs. (7)-(12).
 
 Everything here works in the leeward-positive frame: :func:`leeward_frame` turns the
-vehicle-frame signals (positive toward the right, DATA_CONTRACT §1) into it first.
+vehicle-frame signals (positive toward the right, docs/run-toml.md) into it first.
 """
 
 from __future__ import annotations

@@ -23,22 +23,24 @@ DYNAMIC = frozenset({"P_left", "P_right", "Q_left", "Q_right", "ay_bogie", "ay_w
 
 
 def channel_problems(signal: str, x: np.ndarray, *, unit_label: str, min_clip_run: int = 10,
-                     min_clip_fraction: float = 0.002) -> list[str]:
-    """Warnings for a channel that is flat, clipped, or implausible for its declared unit.
+                     min_clip_fraction: float = 0.002) -> tuple[list[str], list[str]]:
+    """Problems of a channel: (flat or clipped, implausible for its declared unit).
 
     Flat and clipped are checked only for :data:`DYNAMIC` signals (a constant speed or wind
-    direction is fine). ``x`` is in internal units; ``unit_label`` names the declared unit.
+    direction is fine); they are warnings. Implausible magnitudes (raw counts, a unit off
+    by 1000) are returned apart, so that the caller can refuse them. ``x`` is in internal
+    units; ``unit_label`` names the declared unit.
     """
     is_finite = np.isfinite(x)
     finite = x if is_finite.all() else x[is_finite]  # no copy of a clean channel: long logs stay lean
     del is_finite
     if finite.size < 2:
-        return []
-    out = []
+        return [], []
+    out, implausible = [], []
     lo, hi = float(finite.min()), float(finite.max())
     dynamic = signal in DYNAMIC
     if dynamic and hi == lo:
-        return [f"{signal} is flat at {lo:g} for the whole record (a dead sensor?)"]
+        return [f"{signal} is flat at {lo:g} for the whole record (a dead sensor?)"], []
     for value, side in ((hi, "maximum"), (lo, "minimum")) if dynamic else ():
         at = x == value  # value is the extreme itself, so equality is exact
         n = int(np.count_nonzero(at))
@@ -51,15 +53,15 @@ def channel_problems(signal: str, x: np.ndarray, *, unit_label: str, min_clip_ru
     peak = max(abs(lo), abs(hi))
     limit = PLAUSIBLE_MAX.get(signal)
     if limit is not None and peak > limit:
-        out.append(f"{signal} reaches {peak:.4g} in internal units, implausible for a declared unit of "
+        implausible.append(f"{signal} reaches {peak:.4g} in internal units, implausible for a declared unit of "
                    f"{unit_label!r} (expected at most {limit:g}); is the unit right?")
     typical = PLAUSIBLE_MIN_TYPICAL.get(signal)
     if typical is not None:
         median = float(np.median(np.abs(finite), overwrite_input=True))
         if median < typical:
-            out.append(f"{signal} has a median of {median:.4g} N, far below a wheel load; "
+            implausible.append(f"{signal} has a median of {median:.4g} N, far below a wheel load; "
                        f"is the declared unit {unit_label!r} right?")
-    return out
+    return out, implausible
 
 
 def _longest_run(mask: np.ndarray) -> int:

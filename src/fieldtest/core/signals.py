@@ -1,4 +1,4 @@
-"""The canonical signals of DATA_CONTRACT.md and the internal unit of each.
+"""The canonical signals of run.toml (docs/run-toml.md) and the internal unit of each.
 
 Inside fieldtest every quantity is SI, except that angles stay in degrees (the paper's unit
 for C). Each internal column name ends in its unit, so ``roll_deg`` can never be mistaken

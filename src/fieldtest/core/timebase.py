@@ -70,7 +70,7 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
         raise IngestError(f"time column has {t.size} sample(s); at least 2 are needed")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
-        raise IngestError(f"time is not a finite number at data row {bad[0] + 1} (value {t[bad[0]]!r})", row=int(bad[0]) + 1)
+        raise IngestError(f"time is not a finite number at data row {bad[0] + 1} (value {float(t[bad[0]])})", row=int(bad[0]) + 1)
     dt = np.diff(t)
     back = np.flatnonzero(dt <= 0)
     if back.size:
@@ -79,7 +79,7 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
         hint = ("The clock seems to have reset: split the log into two runs at this row." if t[i + 1] < 0.5 * t[i]
                 else "Duplicate or reordered rows: check the DAQ export.")
         raise IngestError(
-            f"time is not monotonic: it {what} at data row {i + 2} ({t[i]!r} then {t[i + 1]!r})",
+            f"time is not monotonic: it {what} at data row {i + 2} ({float(t[i])!r} then {float(t[i + 1])!r})",
             row=i + 2,
             value=float(t[i + 1]),
             hint=hint,

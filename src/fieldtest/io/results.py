@@ -1,4 +1,4 @@
-"""results.json, exactly as DATA_CONTRACT.md §2 lays it out."""
+"""results.json: the schema `fieldtest.results/1` that dashboards and scheduled jobs read."""
 
 from __future__ import annotations
 

@@ -1,13 +1,15 @@
-"""run.toml: the metadata of one run and how to read each of its sources (DATA_CONTRACT §1)."""
+"""run.toml: the metadata of one run and how to read each of its sources (docs/run-toml.md)."""
 
 from __future__ import annotations
 
 import datetime as dt
+import re
 import tomllib
+import zoneinfo
 from pathlib import Path, PurePosixPath, PureWindowsPath
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fieldtest.core.signals import SOURCES, required_signals, signals_for
 from fieldtest.errors import ConfigError
@@ -16,15 +18,68 @@ from fieldtest.io.suggest import did_you_mean
 RUN_FILE = "run.toml"
 
 
+def parse_timezone(name: str) -> dt.tzinfo:
+    """An IANA zone name (``Europe/Berlin``), ``UTC``, or a fixed offset (``+02:00``) as a tzinfo.
+
+    Raises
+    ------
+    ValueError
+        When the name is neither (pydantic turns it into a ConfigError naming the key).
+    """
+    match = re.fullmatch(r"(?:UTC|GMT)?([+-])(\d{1,2}):?(\d{2})?", name.strip())
+    if match:
+        sign, hours, minutes = match.groups()
+        delta = dt.timedelta(hours=int(hours), minutes=int(minutes or 0))
+        if delta >= dt.timedelta(hours=24):
+            raise ValueError(f"timezone {name!r} is more than 24 hours from UTC")
+        return dt.timezone(-delta if sign == "-" else delta)
+    if name.strip().upper() in ("UTC", "Z", "GMT"):
+        return dt.UTC
+    try:
+        return zoneinfo.ZoneInfo(name.strip())
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError) as exc:
+        raise ValueError(f"timezone {name!r} is neither an IANA zone name (such as 'Europe/Berlin') "
+                         "nor an offset (such as '+02:00')") from exc
+
+
+def _valid_zone(name: str) -> str:
+    parse_timezone(name)
+    return name
+
+
+#: A time-zone key of run.toml: checked when run.toml is read, parsed where it is used.
+Timezone = Annotated[str, AfterValidator(_valid_zone)]
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class ChannelSpec(_Strict):
-    """Where a canonical signal sits in a source file and in which unit."""
+    """Where a canonical signal sits in a source file and in which unit.
+
+    The physical value is ``raw × scale + offset``, in ``unit``. Without ``unit``, the unit
+    the file declares for the column (a units row, a TDMS ``unit_string``, an MDF4 channel
+    unit) is used; a run whose file declares none fails and asks for ``unit``.
+    """
 
     column: str = Field(min_length=1)
-    unit: str = Field(min_length=1)
+    unit: str | None = Field(None, min_length=1)
+    scale: float = Field(1.0, allow_inf_nan=False)
+    offset: float = Field(0.0, allow_inf_nan=False)
+    group: str | None = Field(None, min_length=1)
+
+    @field_validator("scale")
+    @classmethod
+    def _nonzero(cls, value: float) -> float:
+        if value == 0:
+            raise ValueError("scale must not be 0")
+        return value
+
+    @property
+    def scaled(self) -> bool:
+        """Whether run.toml maps raw values to physical ones (then the file's unit is that of the raw values)."""
+        return self.scale != 1.0 or self.offset != 0.0
 
 
 class SourceSpec(_Strict):
@@ -37,10 +92,27 @@ class SourceSpec(_Strict):
     delimiter: str = Field(",", min_length=1, max_length=1)
     decimal: Literal[".", ","] = "."
     skip_rows: int = Field(0, ge=0)
+    units_row: bool = False
     encoding: str = "utf-8"
-    comment: str | None = Field("#", min_length=1, max_length=1)
+    comment: str | None = Field("#", max_length=1)
+    time_unit: Literal["s", "ms", "us", "ns"] = "s"
+    time_format: str | None = Field(None, min_length=2)
+    timezone: Timezone | None = None
+    nominal_rate_hz: float | None = Field(None, gt=0)
     group: str | None = None
     channels: dict[str, ChannelSpec]
+
+    @field_validator("comment")
+    @classmethod
+    def _no_comment(cls, value: str | None) -> str | None:
+        return value or None  # comment = "" means the file has no comment lines
+
+    @field_validator("time_format")
+    @classmethod
+    def _has_directive(cls, value: str | None) -> str | None:
+        if value is not None and "%" not in value:
+            raise ValueError(f"time_format {value!r} has no strftime directive (such as '%d.%m.%Y %H:%M:%S.%f')")
+        return value
 
     @field_validator("file")
     @classmethod
@@ -56,6 +128,15 @@ class SourceSpec(_Strict):
             raise ValueError(f"a {self.format} source needs 'time', the column with time in seconds")
         if self.format == "csv" and self.delimiter == self.decimal:
             raise ValueError(f"delimiter and decimal are both {self.delimiter!r}")
+        if self.format != "csv":
+            for key in ("units_row", "time_format"):
+                if getattr(self, key) != SourceSpec.model_fields[key].default:
+                    raise ValueError(f"{key!r} applies to csv sources only; a {self.format} file declares it itself")
+        if self.format not in ("tdms", "mdf4"):
+            grouped = [s for s, c in self.channels.items() if c.group is not None]
+            if self.group is not None or grouped:
+                raise ValueError(f"'group' applies to tdms and mdf4 sources only (a {self.format} file has no "
+                                 "channel groups)")
         return self
 
 
@@ -67,6 +148,7 @@ class RunConfig(_Strict):
     train_speed_kmh: float | None = Field(None, gt=0, lt=1000)
     leeward_side: Literal["right", "left"]
     description: str = ""
+    timezone: Timezone | None = None
     sources: dict[str, SourceSpec]
 
     @model_validator(mode="after")
@@ -77,13 +159,18 @@ class RunConfig(_Strict):
             allowed = signals_for(name)
             for signal in spec.channels:
                 if signal not in allowed:
+                    close = did_you_mean(signal, allowed)
+                    listed = "" if close.startswith("Expected") else " Valid names: " + ", ".join(allowed) + "."
                     raise ValueError(
-                        f"[sources.{name}.channels] has {signal!r}, which is not a {name} signal. "
-                        f"{did_you_mean(signal, allowed)}"
+                        f"[sources.{name}.channels] has {signal!r}, which is not a {name} signal. {close}{listed}"
                     )
         if "posture" not in self.sources:
             raise ValueError("missing section [sources.posture]: every run needs a posture log")
         return self
+
+    def timezone_of(self, source: str) -> dt.tzinfo:
+        """The zone of the naive stamps of ``source``: its own ``timezone``, else the run's, else UTC."""
+        return parse_timezone(self.sources[source].timezone or self.timezone or "UTC")
 
     def missing_required(self, source: str) -> list[str]:
         """Required signals of ``source`` that its channel table does not map."""

@@ -36,9 +36,11 @@ def conversion(unit: str, kind: str) -> tuple[float, float]:
 
     ureg = registry()
     target = KIND_UNITS[kind][0]
+    if kind == "acceleration" and unit.strip() == "g":
+        raise UnitError("unit 'g' is the gram, a mass; for standard gravity (9.80665 m/s²) write 'g0'", value=unit)
     try:
         parsed = ureg.Unit(unit)
-    except (pint.errors.UndefinedUnitError, AttributeError, ValueError, TypeError, AssertionError) as exc:
+    except _unparsable() as exc:
         raise UnitError(f"unit {unit!r} is not a unit pint knows (expected a {kind} unit such as {target!r})") from exc
     if kind == "angle" and not _is_angle(parsed):
         raise UnitError(f"unit {unit!r} is not an angle (expected a unit such as 'deg' or 'rad')", value=unit)
@@ -57,3 +59,97 @@ def conversion(unit: str, kind: str) -> tuple[float, float]:
 def signal_conversion(signal: str, unit: str) -> tuple[float, float]:
     """:func:`conversion` for a canonical signal name."""
     return conversion(unit, SIGNALS[signal].kind)
+
+
+#: Unit strings that say a column holds raw counts, not a physical quantity.
+RAW_COUNTS = frozenset({"count", "counts", "cnt", "cts", "digit", "digits", "lsb", "raw", "adc", "bit", "bits"})
+#: How acquisition systems spell units that pint spells otherwise.
+_ALIASES = {"Volts": "V", "Volt": "V", "volts": "V", "m/s2": "m/s^2", "m/s²": "m/s^2", "mm/s2": "mm/s^2",
+            "kmh": "km/h", "kph": "km/h"}
+
+
+def declared_unit(text: str | None, kind: str) -> str | None:
+    """A unit as a file declares it (units row, TDMS ``unit_string``, MDF4 unit), in pint's spelling.
+
+    Brackets are dropped (``[kN]``), empty or dimensionless marks give None, and an
+    acceleration declared in ``g`` means standard gravity, as every DAQ means it.
+    """
+    if text is None:
+        return None
+    unit = text.strip().strip("[]()").strip()
+    if unit in ("", "-", "1", "none", "None", "n/a", "NA"):
+        return None
+    if kind == "acceleration" and unit.lower() == "g":
+        return "g0"
+    return _ALIASES.get(unit, unit)
+
+
+def _unparsable() -> tuple[type[Exception], ...]:
+    """What pint raises on a string that is no unit (its parser is not consistent about it)."""
+    import pint
+
+    return (pint.errors.UndefinedUnitError, AttributeError, ValueError, TypeError, AssertionError)
+
+
+def _knows(unit: str) -> bool:
+    try:
+        registry().Unit(unit)
+    except _unparsable():
+        return False
+    return True
+
+
+def resolve_unit(signal: str, unit: str | None, declared: str | None, *, scaled: bool, key: str
+                 ) -> tuple[str, str | None]:
+    """The unit a channel is converted from, and a warning (or None), from run.toml and the file.
+
+    Parameters
+    ----------
+    unit
+        ``unit`` in run.toml, or None.
+    declared
+        The unit the file declares for the column, or None.
+    scaled
+        run.toml gives ``scale``/``offset``: the file's unit is then that of the raw values.
+    key
+        The run.toml table of the channel, named in every message.
+
+    Raises
+    ------
+    UnitError
+        No unit anywhere; raw counts without a scale; a declared unit of another dimension
+        than run.toml's, or another angle unit (deg against rad).
+    """
+    kind = SIGNALS[signal].kind
+    normal = declared_unit(declared, kind)
+    if scaled:
+        if unit is None:
+            raise UnitError(f"has scale or offset but no unit: set unit in {key} to the unit of raw × scale + offset")
+        signal_conversion(signal, unit)
+        return unit, None
+    if normal is not None and normal.lower() in RAW_COUNTS:
+        raise UnitError(f"the file declares raw counts ({declared!r}), not a physical unit",
+                        hint=f"Set scale and offset in {key} (physical = raw × scale + offset) and unit.")
+    if unit is None:
+        if normal is None:
+            raise UnitError(f"has no unit: run.toml gives none and the file declares none. Set unit in {key}")
+        if not _knows(normal):
+            raise UnitError(f"the file declares unit {declared!r}, which fieldtest does not know. Set unit in {key}")
+        try:
+            signal_conversion(signal, normal)
+        except UnitError as exc:
+            raise UnitError(f"the file declares unit {declared!r}: {exc.message}", hint=f"Check the column in {key}.") from exc
+        return normal, None
+    ours = signal_conversion(signal, unit)
+    if normal is None or normal == unit:
+        return unit, None
+    if not _knows(normal):
+        return unit, f"the file declares unit {declared!r}, which fieldtest does not know; run.toml's {unit!r} is used"
+    try:
+        theirs = signal_conversion(signal, normal)
+    except UnitError:
+        theirs = None
+    if theirs is None or not all(abs(a - b) <= 1e-9 * max(1.0, abs(a)) for a, b in zip(ours, theirs, strict=True)):
+        raise UnitError(f"the file declares {signal} in {declared!r} but run.toml says unit = {unit!r}",
+                        hint=f"Fix unit in {key}, or the column, so that the two agree.")
+    return unit, None

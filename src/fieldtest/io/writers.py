@@ -1,4 +1,4 @@
-"""Write run folders exactly as DATA_CONTRACT.md §1 describes them, in any raw format.
+"""Write run folders exactly as docs/run-toml.md describes them, in any raw format.
 
 The simulator writes its campaigns with this module, and the tests write their fixtures
 with it, so every reader is exercised against files made the way acquisition systems make

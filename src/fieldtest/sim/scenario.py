@@ -188,7 +188,7 @@ def simulate_run(vehicle: Vehicle, scn: Scenario) -> SimulatedRun:
 
     The wheelset clock is the simulation's time. The posture system samples at its nominal
     rate on its own clock, which maps to the wheelset clock as
-    ``t_w = offset + (1 + drift·1e-6)·t_p`` (DATA_CONTRACT §2).
+    ``t_w = offset + (1 + drift·1e-6)·t_p`` (as results.json maps the clocks).
     """
     rng = np.random.default_rng(scn.seed)
     fs = scn.sfreq_hz

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import datetime as dt
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -9,17 +11,18 @@ import numpy as np
 
 from fieldtest import __version__
 from fieldtest.core.quality import channel_problems
-from fieldtest.core.signals import SIGNALS, TIME_COLUMN
+from fieldtest.core.signals import SIGNALS, TIME_COLUMN, required_signals
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.readers import check_file, read_source, stream_csv
+from fieldtest.io.readers import Wanted, check_file, csv, read_source
+from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec
 from fieldtest.io.store import META_KEY, column_reader, dumps_json, sha256_file, write_table
-from fieldtest.io.units import signal_conversion
+from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
 
-NAME, VERSION = "ingest", 3
+NAME, VERSION = "ingest", 4
 
 
 def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
@@ -31,16 +34,49 @@ def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
     return path
 
 
-def _conversions(spec: SourceSpec, where: dict) -> list[tuple[str, str, str, float, float]]:
-    """(signal, raw column, internal column, scale, offset) for every channel, units checked."""
-    out = []
+def _wanted(ctx: RunContext, source: str) -> list[Wanted]:
+    """The columns to read, required signals first: the first one sets a time base the file does not name."""
+    spec = ctx.config.sources[source]
+    required = required_signals(source)
+    order = sorted(spec.channels, key=lambda s: (s not in required, list(spec.channels).index(s)))
+    return list(dict.fromkeys(Wanted(spec.channels[s].column, spec.channels[s].group) for s in order))
+
+
+def _conversions(spec: SourceSpec, source: str, declared: dict[str, str], where: dict
+                 ) -> tuple[list[Conversion], list[str]]:
+    """A :class:`Conversion` for every channel, units resolved between run.toml and the file."""
+    out, warnings = [], []
     for signal, channel in spec.channels.items():
+        key = f"[sources.{source}.channels.{signal}]"
         try:
-            scale, offset = signal_conversion(signal, channel.unit)
+            unit, warning = resolve_unit(signal, channel.unit, _declared(declared, channel.column),
+                                         scaled=channel.scaled, key=key)
+            a, b = signal_conversion(signal, unit)
         except IngestError as exc:
             raise exc.within(**where, signal=signal, column=channel.column) from exc
-        out.append((signal, channel.column, SIGNALS[signal].column, scale, offset))
-    return out
+        if warning:
+            warnings.append(f"{source}: {signal} (column {channel.column!r}): {warning}")
+        # physical = raw × scale + offset in `unit`; internal = a × physical + b
+        out.append(Conversion(signal, channel.column, SIGNALS[signal].column, a * channel.scale,
+                              a * channel.offset + b, unit))
+    return out, warnings
+
+
+def _declared(declared: dict[str, str], column: str) -> str | None:
+    """The unit a file declares for ``column`` (CSV headers are matched with spaces stripped)."""
+    return declared.get(column) or declared.get(column.strip()) or None
+
+
+@dataclass(frozen=True)
+class Conversion:
+    """How one logged column becomes an internal one: ``internal = raw × scale + offset``."""
+
+    signal: str
+    column: str
+    name: str
+    scale: float
+    offset: float
+    unit: str
 
 
 @dataclass
@@ -51,9 +87,20 @@ class WrittenSource:
     spec: SourceSpec
     path: Path
     target: Path
-    conversions: list[tuple[str, str, str, float, float]]
+    conversions: list[Conversion]
     digest: str
     start: str | None
+    warnings: list[str]
+    dtypes: dict[str, str]
+
+
+def _utc(start: dt.datetime | None, zone: dt.tzinfo) -> dt.datetime | None:
+    """A start stamp as UTC: an aware one keeps its zone, a naive one is in ``zone`` (run.toml's timezone)."""
+    if start is None:
+        return None
+    if start.tzinfo is None:
+        start = start.replace(tzinfo=zone)
+    return start.astimezone(dt.UTC)
 
 
 def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenSource:
@@ -70,61 +117,100 @@ def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenS
         raise IngestError(f"required signal {missing[0]!r} has no entry in [sources.{source}.channels]",
                           file=str(ctx.run_dir / "run.toml"), source=source, signal=missing[0])
     check_file(path, source=source)
-    conversions = _conversions(spec, where)
-    units = {TIME_COLUMN: "s", **{name: SIGNALS[signal].unit for signal, _, name, _, _ in conversions}}
     digest = sha256_file(path)
     target = ctx.store.path(NAME, f"{source}.parquet")
+    zone = ctx.config.timezone_of(source)
     meta = {
         "source": source,
-        "units": units,
-        "channels": {s: c.model_dump() for s, c in spec.channels.items()},
-        "start": None,
+        "channels": {s: c.model_dump(exclude_defaults=True) for s, c in spec.channels.items()},
         "provenance": {"stage": NAME, "stage_version": VERSION, "fieldtest_version": __version__,
                        "input": spec.file, "input_sha256": digest, "format": spec.format,
                        "params": params.model_dump(mode="json")},
     }
     if spec.format == "csv":
-        meta["start"] = spec.start.isoformat() if spec.start else None
-        stream_csv(path, spec, source=source, conversions=[c[1:] for c in conversions], target=target,
-                   metadata={META_KEY.decode(): dumps_json(meta)})
+        try:
+            layout = csv.open_csv(path, spec)
+        except IngestError as exc:
+            raise exc.within(**where) from exc
+        conversions, warnings = _conversions(spec, source, layout.units, where)
+        start = _utc(spec.start or layout.start, zone)
+        _describe(meta, conversions, start, declared=layout.units, resampled={})
+        try:
+            csv.stream(path, spec, layout, conversions=[(c.column, c.name, c.scale, c.offset) for c in conversions],
+                       target=target, metadata={META_KEY.decode(): dumps_json(meta)})
+        except IngestError as exc:
+            raise exc.within(**where) from exc
+        dtypes = {}
     else:
-        raw = read_source(path, spec, source=source)
-        start = spec.start or raw.start
-        meta["start"] = start.isoformat() if start else None
+        raw = read_source(path, spec, _wanted(ctx, source), source=source)
+        conversions, warnings = _conversions(spec, source, raw.units, where)
+        start = _utc(spec.start or raw.start, zone)
+        _describe(meta, conversions, start, declared=raw.units, resampled=raw.resampled)
         columns = {TIME_COLUMN: raw.time,
-                   **{name: raw.columns[col] * scale + offset for _, col, name, scale, offset in conversions}}
+                   **{c.name: raw.columns[c.column] * c.scale + c.offset for c in conversions}}
         write_table(target, columns, meta)
-    return WrittenSource(source, spec, path, target, conversions, digest, meta["start"])
+        dtypes = raw.dtypes
+        warnings += [f"{source}: {c} was logged at {r['rate_hz']:.4g} Hz in group {r['group']} and is interpolated "
+                     "onto the source's time base" for c, r in raw.resampled.items()]
+    return WrittenSource(source, spec, path, target, conversions, digest, meta["start"], warnings, dtypes)
+
+
+def _describe(meta: dict, conversions: list[Conversion], start: dt.datetime | None, *, declared: dict,
+              resampled: dict) -> None:
+    """What the ingest Parquet file's metadata says of its columns, units and start."""
+    meta["units"] = {TIME_COLUMN: "s", **{c.name: SIGNALS[c.signal].unit for c in conversions}}
+    meta["logged_units"] = {c.signal: c.unit for c in conversions}
+    meta["declared_units"] = {c.signal: _declared(declared, c.column) for c in conversions
+                              if _declared(declared, c.column)}
+    meta["resampled"] = resampled
+    meta["start"] = start.isoformat() if start else None
 
 
 def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, list[str]]:
     """Check a written source one column at a time: its time base, then each channel.
 
-    Returns the source's quality record and its warnings. A bad time column removes the
-    Parquet file again and raises.
+    Returns the source's quality record and its warnings. A bad time column, or a channel
+    whose values are implausible for its signal (unless ``plausibility = "warn"``), removes
+    the Parquet file again and raises.
     """
     source, spec = written.source, written.spec
     column = column_reader(written.target)
+    nominal = spec.nominal_rate_hz or params.nominal_rate_hz
+    time_label = spec.time or "(waveform timing)"
     try:
-        timebase = check_time(column(TIME_COLUMN), nominal_rate_hz=params.nominal_rate_hz, gap_factor=params.gap_factor)
+        try:
+            timebase = check_time(column(TIME_COLUMN), nominal_rate_hz=nominal, gap_factor=params.gap_factor)
+        except IngestError as exc:
+            raise exc.within(column=time_label) from exc
+        _check_rate(timebase.rate_hz, nominal, spec, time_label)
+        warnings = list(written.warnings)
+        for c in written.conversions:
+            values = column(c.name)
+            bad = int(np.count_nonzero(~np.isfinite(values)))
+            if bad:
+                warnings.append(f"{source}: {bad} sample(s) of {c.signal} (column {c.column!r}) are not finite "
+                                "(NaN or empty); they are invalid in every later stage")
+            if c.signal == "sync":  # a pulse channel is two-valued by design
+                continue
+            problems, implausible = channel_problems(c.signal, values, unit_label=c.unit)
+            warnings.extend(f"{source}: {w}" for w in problems)
+            if implausible and params.plausibility == "error":
+                dtype = written.dtypes.get(c.column, "")
+                counts = (f" The column holds {dtype} integers: raw counts? Set scale and offset in "
+                          f"[sources.{source}.channels.{c.signal}]." if dtype.startswith(("int", "uint")) else "")
+                raise IngestError(implausible[0] + "." + counts, signal=c.signal, column=c.column,
+                                  hint="Check unit, scale and offset; ingest.plausibility = 'warn' accepts the "
+                                       "values with a warning.")
+            warnings.extend(f"{source}: {w}" for w in implausible)
     except IngestError as exc:
         written.target.unlink(missing_ok=True)
-        raise exc.within(file=str(written.path), source=source, column=spec.time or "(waveform timing)") from exc
+        raise exc.within(file=str(written.path), source=source) from exc
 
-    warnings = []
-    for signal, col, name, _, _ in written.conversions:
-        values = column(name)
-        bad = int(np.count_nonzero(~np.isfinite(values)))
-        if bad:
-            warnings.append(f"{source}: {bad} sample(s) of {signal} (column {col!r}) are not finite "
-                            "(NaN or empty); they are invalid in every later stage")
-        if signal != "sync":  # a pulse channel is two-valued by design
-            warnings.extend(f"{source}: {w}" for w in channel_problems(signal, values,
-                                                                       unit_label=spec.channels[signal].unit))
     if abs(timebase.rate_deviation) > params.rate_tolerance:
+        key = "nominal_rate_hz of this source" if spec.nominal_rate_hz is None else "its nominal_rate_hz"
         warnings.append(
             f"{source}: measured sample rate {timebase.rate_hz:.2f} Hz is {timebase.rate_deviation:+.1%} "
-            f"off the nominal {params.nominal_rate_hz:g} Hz"
+            f"off the nominal {nominal:g} Hz (set {key} if the system runs at its own rate)"
         )
     if timebase.gaps:
         longest = max(timebase.gaps, key=lambda g: g.end_s - g.start_s)
@@ -132,8 +218,22 @@ def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, li
             f"{source}: {len(timebase.gaps)} gap(s) in the time column, {timebase.missing_samples} sample(s) "
             f"missing; the longest is {longest.end_s - longest.start_s:.3f} s at {longest.start_s:.3f} s"
         )
-    info = {"file": spec.file, "sha256": written.digest, "start": written.start, "timebase": timebase.to_dict()}
+    info = {"file": spec.file, "sha256": written.digest, "start": written.start, "timebase": timebase.to_dict(),
+            "nominal_rate_hz": nominal}
     return info, warnings
+
+
+def _check_rate(rate_hz: float, nominal_hz: float, spec: SourceSpec, time_label: str) -> None:
+    """A measured rate a power of 1000 off the nominal one is a time column read in the wrong unit."""
+    decades = math.log10(nominal_hz / rate_hz)
+    if abs(decades) < 2.5:
+        return
+    factor = TIME_UNITS[spec.time_unit] * rate_hz / nominal_hz
+    fits = [u for u, f in TIME_UNITS.items() if abs(math.log10(f / factor)) < 0.3]
+    guess = f"is the time column in {fits[0]}? Set time_unit = {fits[0]!r}" if fits else "check time_unit"
+    raise IngestError(f"measured sample rate {rate_hz:.4g} Hz is {10 ** abs(decades):.0f}× "
+                      f"{'below' if decades > 0 else 'above'} the nominal {nominal_hz:g} Hz", column=time_label,
+                      hint=guess[0].upper() + guess[1:] + ".")
 
 
 def run(ctx: RunContext, params: IngestParams) -> StageOutput:

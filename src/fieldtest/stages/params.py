@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -14,6 +16,8 @@ class IngestParams(_Section):
     rate_tolerance: float = Field(0.01, gt=0, description="relative deviation of the measured rate that warns")
     gap_factor: float = Field(1.5, gt=1, description="a step this many times the median step is a gap")
     only: tuple[str, ...] | None = Field(None, description="ingest only these sources (predict: posture)")
+    plausibility: Literal["error", "warn"] = Field(
+        "error", description="values implausible for their signal (raw counts, a unit off by 1000) fail the run, or warn")
 
 
 class SyncParams(_Section):

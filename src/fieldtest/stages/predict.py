@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fieldtest.core import indices
-from fieldtest.core.clean import resample, uniform_grid
+from fieldtest.core.clean import bridge_limit_s, resample, uniform_grid
 from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.models import MODELS
 from fieldtest.core.safety import exceedances
@@ -17,7 +17,7 @@ from fieldtest.stages.campaign import COEFFICIENTS_SCHEMA
 from fieldtest.stages.params import PredictParams
 from fieldtest.stages.sync import despike
 
-NAME, VERSION = "predict", 1
+NAME, VERSION = "predict", 2
 PREDICTED = "predicted.parquet"
 
 
@@ -44,7 +44,7 @@ def run(ctx: RunContext, params: PredictParams) -> StageOutput:
     fs = params.sync.grid_rate_hz
     grid = uniform_grid(t[0], t[-1], sfreq_hz=fs)
     cols, valid = resample(t, {k: lee[k] for k in spec.regressors}, grid,
-                           max_gap_s=(params.sync.max_gap_samples + 1.5) / fs)
+                           max_gap_s=bridge_limit_s(t, params.sync.max_gap_samples))
     cutoff = doc.get("filter", {}).get("cutoff_hz", params.filter.cutoff_hz)
     filt = {}
     for name in spec.regressors:

@@ -7,7 +7,7 @@ import datetime as dt
 import numpy as np
 
 from fieldtest.core import indices
-from fieldtest.core.clean import hampel, resample, uniform_grid
+from fieldtest.core.clean import bridge_limit_s, hampel, resample, uniform_grid
 from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.core.sync import (
@@ -24,7 +24,7 @@ from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
-NAME, VERSION = "sync", 2
+NAME, VERSION = "sync", 3
 ALIGNED = "aligned.parquet"
 
 #: Index columns computed on the grid, and their units.
@@ -33,7 +33,22 @@ INDEX_UNITS = {"D": "1", "D_static": "1", "unloading": "1", "QP_lee": "1", "QP_w
 
 
 def _start(meta: dict) -> dt.datetime | None:
-    return dt.datetime.fromisoformat(meta["start"]) if meta.get("start") else None
+    """The source's start stamp as an aware datetime (ingest writes UTC)."""
+    if not meta.get("start"):
+        return None
+    stamp = dt.datetime.fromisoformat(meta["start"])
+    return stamp if stamp.tzinfo else stamp.replace(tzinfo=dt.UTC)
+
+
+def zone_hint(offset_s: float | None) -> str | None:
+    """A sentence when two start stamps differ by about a whole number of hours (a zone mix-up), else None."""
+    if offset_s is None or abs(offset_s) < 1800:
+        return None
+    hours = round(offset_s / 3600)
+    if abs(offset_s - 3600 * hours) > 120:
+        return None
+    return (f"the start stamps differ by {offset_s / 3600:+.2f} h, close to {hours:+d} h: is one of them in "
+            "local time? Set 'timezone' in run.toml (for the run, or for one source)")
 
 
 def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams) -> tuple[dict, dict[str, int]]:
@@ -63,6 +78,8 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
     warnings = []
     if start_w and start_p:
         coarse = (start_p - start_w).total_seconds()
+        if hint := zone_hint(coarse):
+            warnings.append(hint)
     else:
         coarse = None
         warnings.append("a start stamp is missing: searching around a zero offset")
@@ -89,7 +106,7 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
         try:
             clock = sync_by_start(coarse)
         except SyncError as exc:
-            raise SyncError("; ".join([*errors, exc.message])) from exc
+            raise SyncError("; ".join([*errors, exc.message]), hint=zone_hint(coarse)) from exc
     clock.warnings = warnings + [f"sync fell back past {e}" for e in errors] + clock.warnings
     return clock, lee_w, lee_p, spikes
 
@@ -112,12 +129,12 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     start, end = max(t_w[0], t_pw[0]), min(t_w[-1], t_pw[-1])
     if end - start < 1.0:
         raise SyncError(f"the posture log ({t_pw[0]:.1f}–{t_pw[-1]:.1f} s on the wheelset clock) and the wheelset log "
-                        f"({t_w[0]:.1f}–{t_w[-1]:.1f} s) do not overlap by at least 1 s after {clock.method} sync")
+                        f"({t_w[0]:.1f}–{t_w[-1]:.1f} s) do not overlap by at least 1 s after {clock.method} sync",
+                        hint=zone_hint(clock.offset_s))
     grid = uniform_grid(start, end, sfreq_hz=fs)
-    # up to max_gap_samples missing samples are bridged; the half sample allows for clock-rate differences
-    max_gap = (params.max_gap_samples + 1.5) / fs
-    w_grid, w_valid = resample(t_w, lee_w, grid, max_gap_s=max_gap)
-    p_grid, p_valid = resample(t_pw, lee_p, grid, max_gap_s=max_gap)
+    # gaps are bridged up to max_gap_samples of each source's own samples, whatever its rate
+    w_grid, w_valid = resample(t_w, lee_w, grid, max_gap_s=bridge_limit_s(t_w, params.max_gap_samples))
+    p_grid, p_valid = resample(t_pw, lee_p, grid, max_gap_s=bridge_limit_s(t_pw, params.max_gap_samples))
     valid = w_valid & p_valid
     cols = {**w_grid, **p_grid}
 

@@ -1,0 +1,182 @@
+"""What every reader shares: the protocol, the result type, and the checks and messages they all use.
+
+A reader turns one raw file into a :class:`RawSource`: a time base in seconds, the requested
+columns exactly as logged (before any unit conversion, which happens once, in the ingest
+stage), the units the file declares for them, and the start stamp the file carries, with its
+zone when it has one. A tenth format is a new module with one ``read`` function that fills
+this protocol, registered in :data:`fieldtest.io.readers.READERS`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import logging
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from fieldtest.errors import IngestError
+from fieldtest.io.runconfig import SourceSpec
+from fieldtest.io.suggest import did_you_mean
+
+#: A numeric time at or beyond 1980-01-01 (in seconds, after ``time_unit``) is an epoch, not a run clock.
+EPOCH_MIN_S = 315_532_800.0
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+
+
+class Wanted(NamedTuple):
+    """One column a run.toml asks for, and the channel group it lies in (tdms, mdf4)."""
+
+    column: str
+    group: str | None = None
+
+
+@dataclass
+class RawSource:
+    """A source file's time base and requested columns, as logged.
+
+    ``time`` is in seconds on the source's clock: as logged for a relative time column, or
+    from the first sample for an absolute one (whose stamp is then ``start``). ``start`` is
+    aware when the file says which zone it is in, naive when it does not (run.toml's
+    ``timezone`` then applies).
+    """
+
+    time: np.ndarray
+    columns: dict[str, np.ndarray]
+    start: dt.datetime | None = None
+    units: dict[str, str] = field(default_factory=dict)
+    dtypes: dict[str, str] = field(default_factory=dict)
+    resampled: dict[str, dict] = field(default_factory=dict)
+
+
+class Reader(Protocol):
+    """Read the ``wanted`` columns of ``path``; the first one sets the time base when ``spec.time`` is unset."""
+
+    def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource: ...
+
+
+def check_file(path: Path, *, source: str) -> None:
+    """The source file exists and is not empty."""
+    if not path.is_file():
+        raise IngestError("file not found", file=str(path), source=source, hint="Check 'file' in run.toml.")
+    if path.stat().st_size == 0:
+        raise IngestError("file is empty (0 bytes)", file=str(path), source=source)
+
+
+def missing_column(column: str, available: list[str], what: str = "column") -> IngestError:
+    """The error for a column run.toml names that the file does not have, with the closest names."""
+    return IngestError(f"has no {what} {column!r}. {did_you_mean(column, available)}", column=column)
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's text (library messages can run to pages)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+@contextlib.contextmanager
+def quiet(*loggers: str) -> Iterator[None]:
+    """Silence a library's log lines and numpy's RuntimeWarnings while it reads a file.
+
+    What the library would log about a file becomes an :class:`IngestError` of ours instead,
+    so nothing but fieldtest's own messages reaches stderr.
+    """
+    # libraries such as npTDMS set a level on each module's logger, so the children are set too
+    names = [n for n in logging.root.manager.loggerDict if any(n == p or n.startswith(p + ".") for p in loggers)]
+    saved = [(logging.getLogger(n), logging.getLogger(n).level) for n in {*loggers, *names}]
+    for logger, _ in saved:
+        logger.setLevel(logging.CRITICAL + 1)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            yield
+    finally:
+        for logger, level in saved:
+            logger.setLevel(level)
+
+
+def seconds_from_stamps(stamps: np.ndarray, *, column: str) -> tuple[np.ndarray, dt.datetime]:
+    """Absolute stamps (``datetime64``) as seconds from the first, and the first as a naive datetime."""
+    stamps = np.asarray(stamps).astype("datetime64[ns]")
+    if stamps.size == 0:
+        raise IngestError("time column holds no samples", column=column)
+    nat = np.isnat(stamps)
+    if nat.any():
+        row = int(np.flatnonzero(nat)[0])
+        raise IngestError(f"time has no value (NaT) at data row {row + 1}", column=column, row=row + 1)
+    ns = stamps.astype(np.int64)
+    start = dt.datetime(1970, 1, 1) + dt.timedelta(microseconds=int(ns[0]) / 1000)
+    return (ns - ns[0]) * 1e-9, start
+
+
+def numeric_time(values: np.ndarray, *, unit: str, column: str) -> tuple[np.ndarray, dt.datetime | None]:
+    """A numeric time column in ``unit`` as seconds; an epoch (from 1980 on) becomes seconds from its first sample.
+
+    An epoch's start is returned as an aware UTC datetime (Unix time is UTC by definition).
+    Integer columns are shifted before they are scaled, so nanosecond epochs stay exact.
+
+    Raises
+    ------
+    IngestError
+        When a float32 column cannot resolve its own sample step (a tenth of it) at its end.
+    """
+    values = np.asarray(values)
+    factor = TIME_UNITS[unit]
+    if values.size == 0:
+        raise IngestError("time column holds no samples", column=column)
+    if values.dtype == np.float32 and values.size > 1:
+        step = float(np.median(np.diff(values[: min(values.size, 10_000)].astype(np.float64)))) * factor
+        biggest = float(np.nanmax(np.abs(values)))
+        resolution = float(np.spacing(np.float32(biggest))) * factor
+        if step > 0 and resolution > step / 10:
+            raise IngestError(
+                f"time is stored as float32, whose resolution at {biggest * factor:.6g} s is {resolution:.3g} s, "
+                f"more than a tenth of the sample step {step:.3g} s: the sample times cannot be told apart",
+                column=column, hint="Export the time column as float64, or as integer counts with time_unit.")
+    first = values[0]
+    if np.issubdtype(values.dtype, np.integer):
+        if float(first) * factor >= EPOCH_MIN_S:
+            start = epoch(int(first), unit, column=column)
+            return (values.astype(np.int64) - int(first)).astype(np.float64) * factor, start
+        return values.astype(np.float64) * factor, None
+    time = values.astype(np.float64) * factor if factor != 1.0 or values.dtype != np.float64 else values
+    if np.isfinite(first) and float(first) * factor >= EPOCH_MIN_S:
+        return time - time[0], epoch(float(first), unit, column=column)
+    return time, None
+
+
+def epoch(value: float | int, unit: str, *, column: str | None = None) -> dt.datetime:
+    """A Unix time ``value`` in ``unit`` as an aware UTC datetime (integers exactly).
+
+    Raises
+    ------
+    IngestError
+        When the value lies beyond the year 9999 (a time column in another unit).
+    """
+    per_s = {"s": 1, "ms": 10**3, "us": 10**6, "ns": 10**9}[unit]
+    whole, rest = divmod(value, per_s)
+    try:
+        return dt.datetime(1970, 1, 1, tzinfo=dt.UTC) + dt.timedelta(seconds=int(whole),
+                                                                     microseconds=rest * 1e6 / per_s)
+    except OverflowError:
+        raise IngestError(f"time starts at {value:g} {unit}, past the year 9999 as a Unix time", column=column,
+                          hint="Check time_unit.") from None
+
+
+def onto(time: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` sampled at ``t`` interpolated onto ``time``, NaN outside ``t``'s span (never extrapolated)."""
+    out = np.interp(time, t, np.asarray(values, dtype=np.float64))
+    out[(time < t[0]) | (time > t[-1])] = np.nan
+    return out
+
+
+def rate_of(t: np.ndarray) -> float:
+    """The median sample rate of a time base, in Hz."""
+    steps = np.diff(t[: min(t.size, 100_000)])
+    return float(1.0 / np.median(steps)) if steps.size and np.median(steps) > 0 else float("nan")

@@ -1,0 +1,90 @@
+"""ASAM MDF4 (vehicle loggers): channels by name across channel groups, each group with its own master time.
+
+Every group's master channel counts seconds from the measurement start in the header, so
+channels of other groups (GPS or speed at 10 Hz beside forces at 260 Hz) are put on the
+time base of the first requested channel, never extrapolated past their own span.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fieldtest.errors import IngestError
+from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_column, onto, quiet, rate_of
+from fieldtest.io.runconfig import SourceSpec
+
+
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
+    """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
+    from asammdf import MDF
+
+    with quiet("asammdf"):
+        try:
+            mdf = MDF(path)
+        except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
+            raise IngestError(f"is not a readable MDF4 file: {first_line(exc)}") from exc
+        try:
+            columns, units, dtypes, resampled = {}, {}, {}, {}
+            time = None
+            for item in wanted:
+                group, index = _locate(mdf, item, default_group=spec.group)
+                signal = mdf.get(item.column, group=group, index=index)
+                t = np.asarray(signal.timestamps, dtype=np.float64)
+                values = np.asarray(signal.samples)
+                if values.dtype.kind not in "iuf":
+                    raise IngestError(f"holds {values.dtype} values, not numbers", column=item.column)
+                values = values.astype(np.float64)
+                if time is None:
+                    time = t
+                elif t.shape != time.shape or not np.array_equal(t, time):
+                    resampled[item.column] = {"group": _group_label(mdf, group), "rate_hz": rate_of(t),
+                                              "samples": int(values.size)}
+                    values = onto(time, t, values)
+                columns[item.column] = values
+                units[item.column] = str(signal.unit or "")
+                dtypes[item.column] = str(signal.samples.dtype)
+            start = mdf.header.start_time
+        finally:
+            mdf.close()
+    return RawSource(time=time, columns=columns, start=start, units=units, dtypes=dtypes, resampled=resampled)
+
+
+def _group_label(mdf, group: int) -> str:
+    cg = mdf.groups[group].channel_group
+    name = getattr(cg, "acq_name", "") or getattr(cg, "comment", "") or ""
+    return f"{group} {name!r}" if name else str(group)
+
+
+def _matches(mdf, group: int, wanted: str) -> bool:
+    cg = mdf.groups[group].channel_group
+    source = getattr(cg, "acq_source", None)
+    names = {str(group), getattr(cg, "acq_name", "") or "", getattr(cg, "comment", "") or "",
+             getattr(source, "name", "") or "" if source is not None else ""}
+    return wanted in names - {""}
+
+
+def _locate(mdf, item: Wanted, *, default_group: str | None) -> tuple[int, int]:
+    """The (group, index) of a channel; a name in several groups needs its ``group``."""
+    if item.column not in mdf.channels_db:
+        raise missing_column(item.column, sorted(mdf.channels_db), "channel")
+    places = list(mdf.whereis(item.column))
+    wanted_group = item.group or default_group
+    if wanted_group is not None:
+        chosen = [p for p in places if _matches(mdf, p[0], wanted_group)]
+        if not chosen:
+            found = ", ".join(_group_label(mdf, g) for g, _ in places)
+            raise IngestError(f"is not in a channel group named {wanted_group!r}; it is in group(s) {found}",
+                              column=item.column, hint="Set 'group' to a group's index or acquisition name.")
+        places = chosen
+    if len(places) > 1:
+        found = ", ".join(_group_label(mdf, g) for g, _ in places)
+        raise IngestError(f"is found in {len(places)} channel groups ({found})", column=item.column,
+                          hint=f"Set group in [sources.<source>.channels.<signal>] (column {item.column!r}) "
+                               "to the group's index or acquisition name.")
+    try:
+        return places[0]
+    except IndexError as exc:  # channels_db and whereis disagree: a damaged file
+        raise IngestError(f"lists channel {item.column!r} but it cannot be found: {first_line(exc)}",
+                          column=item.column) from exc
