@@ -249,3 +249,20 @@ def test_message_unknown_signal_lists_the_valid_names(tmp_path):
         parse_run_config(tomli_w.dumps({"leeward_side": "right", "sources": sources}))
     for name in signals_for("posture"):
         assert repr(name) in str(info.value)
+
+
+def test_stderr_holds_fieldtest_lines_only_without_verbose(tmp_path):
+    # a damaged TDMS file makes npTDMS log warnings and asammdf's finalizer fail on a damaged MDF4 file
+    import subprocess
+    import sys
+
+    from synth import write_simple_run
+
+    raw = tmp_path / "raw"
+    (write_simple_run(raw / "T", "tdms", duration_s=2.0) / "posture.tdms").write_bytes(b"TDSm" + bytes(200))
+    (write_simple_run(raw / "M", "mdf4", duration_s=2.0) / "posture.mf4").write_bytes(b"MDF     4.10    " + bytes(300))
+    done = subprocess.run([sys.executable, "-m", "fieldtest.cli", "run", str(raw), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True)
+    assert done.returncode == 1
+    assert "FAILED" in done.stdout
+    assert done.stderr.strip() == "", done.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import string
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -69,4 +70,37 @@ def test_run_toml_parser_never_crashes(lines):
     try:
         parse_run_config("\n".join(lines))
     except ConfigError:
+        pass
+
+
+@pytest.fixture(scope="module")
+def binary_runs(tmp_path_factory):
+    from synth import write_simple_run
+
+    root = tmp_path_factory.mktemp("binary")
+    return {fmt: write_simple_run(root / fmt, fmt, duration_s=2.0) for fmt in ("parquet", "tdms", "mdf4")}
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "tdms", "mdf4"])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_damaged_binary_files_give_ingest_errors_only(tmp_path, binary_runs, fmt, data):
+    from synth import read_binary
+
+    from fieldtest.io.runconfig import load_run_config
+
+    run = binary_runs[fmt]
+    spec = load_run_config(run).sources["posture"]
+    original = (run / spec.file).read_bytes()
+    cut = data.draw(st.integers(8, len(original)), label="cut")
+    flips = data.draw(st.lists(st.tuples(st.integers(0, len(original) - 1), st.integers(1, 255)), max_size=6))
+    damaged = bytearray(original[:cut])
+    for at, xor in flips:
+        if at < len(damaged):
+            damaged[at] ^= xor
+    path = tmp_path / spec.file
+    path.write_bytes(bytes(damaged))
+    try:
+        read_binary(path, spec)
+    except FieldtestError:
         pass

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import gc
 import logging
+import sys
+import traceback
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -88,15 +91,40 @@ def quiet(*loggers: str) -> Iterator[None]:
     so nothing but fieldtest's own messages reaches stderr.
     """
     # libraries such as npTDMS set a level on each module's logger, so the children are set too
-    names = [n for n in logging.root.manager.loggerDict if any(n == p or n.startswith(p + ".") for p in loggers)]
+    def ours(name: str) -> bool:
+        return any(name == p or name.startswith(p + ".") for p in loggers)
+
+    names = [n for n in logging.root.manager.loggerDict if ours(n)]
     saved = [(logging.getLogger(n), logging.getLogger(n).level) for n in {*loggers, *names}]
     for logger, _ in saved:
         logger.setLevel(logging.CRITICAL + 1)
+    hook = sys.unraisablehook
+
+    def drop_library_finalizers(unraisable) -> None:
+        # e.g. asammdf's MDF4.__del__ fails on a file it could not open: the open already raised
+        # the object is the failing __del__ itself (a function of the library's module) or its instance
+        module = getattr(unraisable.object, "__module__", None) or getattr(type(unraisable.object), "__module__", "")
+        if not ours(module):
+            hook(unraisable)
+
+    sys.unraisablehook = drop_library_finalizers
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             yield
+    except BaseException as exc:
+        # a half-built library object lives on in the traceback's frames, and its finalizer would run
+        # (and complain) after this block; free it here, keeping the traceback's lines for --verbose
+        chain, done = [exc], set()
+        while chain:
+            link = chain.pop()
+            done.add(id(link))
+            traceback.clear_frames(link.__traceback__)
+            chain += [e for e in (link.__cause__, link.__context__) if e is not None and id(e) not in done]
+        gc.collect()
+        raise
     finally:
+        sys.unraisablehook = hook
         for logger, level in saved:
             logger.setLevel(level)
 
