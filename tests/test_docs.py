@@ -1,0 +1,60 @@
+"""The run.toml reference holds: every TOML example parses, and every worked export reads as it says."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+from daq import ingest
+
+DOC = Path(__file__).parent.parent / "docs" / "run-toml.md"
+BLOCKS = re.findall(r"```(\w+)\n(.*?)```", DOC.read_text(encoding="utf-8"), flags=re.S)
+POSTURE = {"format": "csv", "file": "p.csv", "time": "t",
+           "channels": {"roll": {"column": "r", "unit": "deg"}, "lateral": {"column": "y", "unit": "m"}}}
+
+
+def _document(snippet: str) -> dict:
+    """A snippet as a whole run.toml: a leeward side and a posture source where it shows none."""
+    doc = tomllib.loads(snippet)
+    doc.setdefault("leeward_side", "right")
+    doc.setdefault("sources", {}).setdefault("posture", POSTURE)
+    return doc
+
+
+def test_every_toml_example_in_the_reference_is_valid():
+    from fieldtest.io.runconfig import parse_run_config
+
+    snippets = [body for lang, body in BLOCKS if lang == "toml"]
+    assert len(snippets) >= 6
+    for snippet in snippets:
+        doc = tomllib.loads(snippet)
+        if any("format" not in spec for spec in doc.get("sources", {}).values()):
+            continue  # a channel table shown on its own
+        parse_run_config(tomli_w.dumps(_document(snippet)))
+
+
+WORKED = [(BLOCKS[i][1], BLOCKS[i + 1][1]) for i in range(len(BLOCKS) - 1)
+          if BLOCKS[i][0] == "text" and BLOCKS[i + 1][0] == "toml"]
+
+
+@pytest.mark.parametrize("text, snippet", WORKED, ids=[tomllib.loads(t)["sources"].popitem()[1]["file"]
+                                                       for _, t in WORKED])
+def test_worked_examples_read_as_documented(tmp_path, text, snippet):
+    doc = _document(snippet)
+    run = tmp_path / "R"
+    run.mkdir()
+    for spec in doc["sources"].values():
+        if spec is POSTURE:
+            (run / "p.csv").write_text("t,r,y\n0,0.1,0.001\n0.003846,0.1,0.001\n0.007692,0.1,0.001\n")
+        else:
+            (run / spec["file"]).write_bytes(text.encode(spec.get("encoding", "utf-8")))
+    (run / "run.toml").write_text(tomli_w.dumps(doc))
+    outcome, tables = ingest(run, tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    (name,) = [n for n, s in doc["sources"].items() if s is not POSTURE]
+    cols, meta = tables[name]
+    assert cols["time_s"].size == 3
+    assert all(v.size == 3 for v in cols.values())
