@@ -75,3 +75,16 @@ def test_ingest_records_quality_and_warns(tmp_path):
     summary = json.loads((tmp_path / "out" / "R01" / "ingest" / "summary.json").read_text())
     assert summary["results"]["quality"]["posture"]["timebase"]["rate_hz"] == pytest.approx(250.0)
     assert any("measured sample rate 250.00 Hz is -3.8% off the nominal 260 Hz" in w for w in outcome.warnings)
+
+
+def test_a_killed_writes_temporary_file_goes_with_the_next_write(tmp_path):
+    from fieldtest.io.store import write_bytes
+
+    target = tmp_path / "results.json"
+    stale = tmp_path / ".results.json.k1ll3d.tmp.json"
+    stale.write_bytes(b"half")
+    other = tmp_path / ".report.pdf.abc.tmp.pdf"  # another file's: not this write's to remove
+    other.write_bytes(b"x")
+    write_bytes(target, b"{}")
+    assert target.read_bytes() == b"{}"
+    assert not stale.exists() and other.exists()
