@@ -4,6 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 RAW    ?= data/raw/sample
 OUT    ?= reports/sample
+CONFIG ?= configs/campaigns/sample.toml
 
 .PHONY: run test bench bench-runner bench-memory sample clean
 
@@ -22,7 +23,7 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 
 ## make run: install, then process the bundled sample campaign into reports/
 run: $(VENV)/.installed-run
-	$(BIN)/fieldtest run $(RAW) --out $(OUT)
+	$(BIN)/fieldtest run $(RAW) --out $(OUT) --config $(CONFIG)
 
 ## make test: install with the test extras, check the layer contracts, run the suite
 test: $(VENV)/.installed-test

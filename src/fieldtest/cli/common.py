@@ -24,6 +24,11 @@ out_option = click.option(
     help="Output folder; each run writes OUT/<run_id>/.",
 )
 raw_argument = click.argument("raw", type=click.Path(exists=True, file_okay=False, path_type=Path))
+vehicles_option = click.option(
+    "--vehicles", "vehicles_dirs", multiple=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Folder of vehicle files, searched first (repeatable); then the campaign folder's vehicles/, "
+         "the folders in FIELDTEST_VEHICLES, and the vehicles that ship with fieldtest.",
+)
 
 
 @contextlib.contextmanager

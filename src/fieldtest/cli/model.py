@@ -15,29 +15,34 @@ from fieldtest.cli.common import (
     out_option,
     raw_argument,
     usage_errors,
+    vehicles_option,
     verbose_option,
 )
 from fieldtest.cli.main import cli
 
 
 @cli.command(context_settings=CONTEXT_SETTINGS)
-@click.argument("vehicle_file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("vehicle")
+@vehicles_option
 @json_option
 @verbose_option
 @handle_errors
-def coefficients(vehicle_file: Path, as_json: bool, verbose: bool) -> None:
-    """Analytic C, E, H and I of a vehicle file (METHOD.md, Eqs. 17-25).
+def coefficients(vehicle: str, vehicles_dirs: tuple[Path, ...], as_json: bool, verbose: bool) -> None:
+    """Analytic C, E, H and I of a VEHICLE: a name (crh380a) or a vehicle file (docs/model.md, Eqs. 17-25).
 
     C and I in closed form; E and H from the bogie frame's equilibrium, both in closed form
-    and by a numerical static solve, which must agree.
+    and by a numerical static solve, which must agree. docs/vehicles.md says how to write a
+    vehicle file.
 
     \b
-    Example:
-      fieldtest coefficients configs/vehicles/crh2-paper.toml --json
+    Examples:
+      fieldtest coefficients crh2-paper --json
+      fieldtest coefficients my-vehicles/ice3-trailer.toml
     """
     from fieldtest.core.analytic import closed_form, static_solve
-    from fieldtest.io.vehicles import load_vehicle
+    from fieldtest.io.vehicles import load_vehicle, resolve_vehicle, search_path
 
+    vehicle_file = resolve_vehicle(vehicle, search=search_path(vehicles_dirs), relative_to=Path.cwd())
     vehicle = load_vehicle(vehicle_file)
     cf, ns = closed_form(vehicle), static_solve(vehicle)
     doc = {"vehicle": vehicle.name, "file": str(vehicle_file), **cf.to_dict(),

@@ -7,14 +7,10 @@ from pathlib import Path
 
 import click
 
-from fieldtest.cli.common import CONTEXT_SETTINGS, handle_errors, json_option, verbose_option
+from fieldtest.cli.common import CONTEXT_SETTINGS, handle_errors, json_option, vehicles_option, verbose_option
 from fieldtest.cli.main import cli
 
 FORMAT_CHOICES = ("csv", "csv-eu", "parquet", "tdms", "mdf4")
-vehicles_option = click.option(
-    "--vehicles", "vehicles_dirs", multiple=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder of vehicle files to search before configs/vehicles (repeatable).",
-)
 
 
 @cli.command(context_settings=CONTEXT_SETTINGS)
@@ -97,7 +93,7 @@ def cwc(vehicle: str, limit: float, speeds_kmh: str, wind_angle_deg: float, out:
     import numpy as np
 
     from fieldtest.io.store import write_bytes, write_json
-    from fieldtest.io.vehicles import load_vehicle, resolve_vehicle
+    from fieldtest.io.vehicles import load_vehicle, resolve_vehicle, search_path
     from fieldtest.report.figures import cwc_figure
     from fieldtest.sim.cwc import characteristic_wind_curve
 
@@ -107,7 +103,7 @@ def cwc(vehicle: str, limit: float, speeds_kmh: str, wind_angle_deg: float, out:
         raise click.BadParameter(f"{speeds_kmh!r} is not START:STOP:STEP", param_hint="--speeds-kmh") from exc
     if not (0 < start <= stop and step > 0):
         raise click.BadParameter("need 0 < START <= STOP and STEP > 0", param_hint="--speeds-kmh")
-    veh = load_vehicle(resolve_vehicle(vehicle, search=vehicles_dirs))
+    veh = load_vehicle(resolve_vehicle(vehicle, search=search_path(vehicles_dirs)))
     points = characteristic_wind_curve(veh, np.arange(start, stop + step / 2, step), limit=limit,
                                        wind_angle_deg=wind_angle_deg)
     rows = [{"train_speed_kmh": p.train_speed_kmh, "critical_wind_ms": p.critical_wind_ms} for p in points]

@@ -52,6 +52,7 @@ def build_results(
         "status": "failed" if errors else "ok",
         "errors": list(errors),
         "warnings": [],
+        "notes": [],
         **{k: (v.copy() if isinstance(v, dict | list) else v) for k, v in _EMPTY.items()},
     }
     inputs: dict[str, str] = {}
@@ -59,6 +60,7 @@ def build_results(
     stages: dict[str, int] = {}
     for name, summary in summaries.items():
         results["warnings"].extend(summary.get("warnings", []))
+        results["notes"].extend(summary.get("notes", []))
         for key in STAGE_KEYS + OPTIONAL_KEYS:
             if key in summary.get("results", {}):
                 results[key] = summary["results"][key]

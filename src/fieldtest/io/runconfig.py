@@ -265,3 +265,8 @@ def find_run_dirs(raw: Path) -> list[Path]:
     return sorted(p.parent for p in raw.rglob(RUN_FILE) if p.is_file())
 
 
+
+
+def campaign_folder(raw: Path) -> Path:
+    """The campaign folder of ``raw``: ``raw`` itself, or its parent when ``raw`` is a run folder."""
+    return raw.parent if (raw / RUN_FILE).is_file() else raw

@@ -7,7 +7,7 @@ Batch file (TOML); paths are relative to the batch file's folder::
     raw = "data/raw/sample"
     out = "reports/sample"
     jobs = 2                                 # optional
-    config = "configs/campaigns/sample.toml" # optional; default configs/campaigns/<name>.toml
+    config = "configs/campaigns/sample.toml" # optional; default the campaign folder's fieldtest.toml
     set = ["filter.cutoff_hz=2.0"]           # optional overrides
 
 Exit codes, for a scheduler to act on: 0 every run ok; 1 a run failed (see the summary);

@@ -1,9 +1,10 @@
 """Stage parameters: the pipeline definition's defaults, a campaign's overrides, the command line's.
 
 Precedence, lowest first: the code defaults of :class:`fieldtest.stages.params.Params`, then
-``pipeline/params.toml`` (the pipeline definition), then ``configs/campaigns/<name>.toml``
-(or ``--config FILE``), then ``--set section.key=value``. The merged result is validated;
-an unknown section or key gets a "did you mean".
+the pipeline definition that ships in the package (``fieldtest/data/params.toml``), then the
+campaign's configuration (``--config FILE``, else ``fieldtest.toml`` in the campaign folder),
+then ``--set section.key=value``. The merged result is validated; an unknown section or key
+gets a "did you mean". Nothing is looked up by a folder's name.
 """
 
 from __future__ import annotations
@@ -15,12 +16,13 @@ from typing import Any
 from pydantic import ValidationError
 
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error, read_toml
+from fieldtest.data import data_path
+from fieldtest.io.runconfig import _format_error, campaign_folder, read_toml
 from fieldtest.stages.params import Params
 
-REPO = Path(__file__).resolve().parents[3]
-PIPELINE_FILE = REPO / "pipeline" / "params.toml"
-CAMPAIGNS_DIR = REPO / "configs" / "campaigns"
+PIPELINE_FILE = data_path("params.toml")
+#: The campaign configuration file a campaign folder may hold.
+CAMPAIGN_FILE = "fieldtest.toml"
 
 
 def _load(path: Path) -> dict:
@@ -54,13 +56,13 @@ def parse_override(text: str) -> dict:
 
 
 def campaign_config_for(raw: Path) -> Path | None:
-    """``configs/campaigns/<campaign folder name>.toml``, when it exists."""
-    path = CAMPAIGNS_DIR / f"{raw.resolve().name}.toml"
+    """The campaign folder's ``fieldtest.toml``, when it has one."""
+    path = campaign_folder(raw) / CAMPAIGN_FILE
     return path if path.is_file() else None
 
 
 def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | None = None,
-                overrides: tuple[str, ...] = ()) -> tuple[Params, list[str]]:
+                values: dict | None = None, overrides: tuple[str, ...] = ()) -> tuple[Params, list[str]]:
     """Merge and validate the parameters; returns them and the files they came from.
 
     Raises
@@ -76,6 +78,9 @@ def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | No
             sources.append(str(path))
         elif path is not None and path is config:
             raise ConfigError("campaign configuration not found", file=str(path))
+    if values:  # from the Python API: {section: {key: value}}
+        merged = _merge(merged, values)
+        sources.append("keyword arguments")
     for text in overrides:
         merged = _merge(merged, parse_override(text))
         sources.append(f"--set {text}")

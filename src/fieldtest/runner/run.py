@@ -15,13 +15,15 @@ from pathlib import Path
 
 from fieldtest.errors import ConfigError, FieldtestError
 from fieldtest.io.results import build_results
-from fieldtest.io.runconfig import RunConfig, find_run_dirs, load_run_config, run_id_of
+from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
 from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
+from fieldtest.io.vehicles import search_path
 from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
 from fieldtest.stages.ingest import source_path
 from fieldtest.stages.params import Params, PredictParams, PredictPipelineParams
+from fieldtest.stages.vehicle import run_vehicle
 
 #: Called as ``progress(run_id, stage, status)``, status one of "start", "ran", "skipped", "failed".
 Progress = Callable[[str, str, str], None]
@@ -154,12 +156,17 @@ def process_run(
     stages: tuple[str, ...] | None = None,
     params: Params | PredictPipelineParams | None = None,
     vehicles_dirs: tuple[Path, ...] = (),
+    campaign_dir: Path | None = None,
     pipeline: tuple[Stage, ...] = STAGES,
     force: bool = False,
     force_from: str | None = None,
     progress: Progress | None = None,
 ) -> RunOutcome:
     """Run ``stages`` (default: all of ``pipeline``) for ``run_dir`` and write its results.json.
+
+    Vehicles are looked up in ``vehicles_dirs``, then in the ``vehicles/`` folder of
+    ``campaign_dir`` (default: the folder that holds the run folder), then in the folders of
+    ``FIELDTEST_VEHICLES``, then among the vehicles that ship with fieldtest.
 
     A stage whose lock record still holds is skipped, unless ``force`` or it comes at or
     after ``force_from``. ``params`` has one section per stage, named after it. Never raises
@@ -178,7 +185,15 @@ def process_run(
         return RunOutcome(store.run_id, str(run_dir), "failed", errors, seconds=time.perf_counter() - t0)
 
     store = RunStore(out, run_id_of(run_dir, config))
-    ctx = RunContext(run_dir=run_dir, config=config, store=store, vehicles_dirs=vehicles_dirs)
+    ctx = RunContext(run_dir=run_dir, config=config, store=store,
+                     vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent))
+    if config.vehicle:  # a vehicle that is named but not found fails the run before any work
+        try:
+            run_vehicle(ctx)
+        except FieldtestError as exc:
+            errors = [_failure("config", exc)]
+            write_json(store.results_path, build_results(store.run_id, errors=errors, summaries={}))
+            return RunOutcome(store.run_id, str(run_dir), "failed", errors, seconds=time.perf_counter() - t0)
     lock = RunLock(store.root)
     errors: list[dict[str, str]] = []
     tb = None
@@ -233,6 +248,7 @@ def process_run(
             "params": section_values,
             "results": output.results,
             "warnings": output.warnings,
+            "notes": output.notes,
             "inputs": output.inputs,
         })
         outputs = _outputs(store, stage)
@@ -315,6 +331,7 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
     ``OUT/coefficients.json`` and the campaign report are written from the runs' results.
     """
     check_out_dir(raw, out)
+    kwargs.setdefault("campaign_dir", campaign_folder(raw))
     seen: dict[str, Path] = {}
     todo: list[Path] = []
     outcomes: dict[str, RunOutcome] = {}

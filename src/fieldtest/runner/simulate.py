@@ -10,7 +10,7 @@ from pydantic import ValidationError
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.store import write_json
-from fieldtest.io.vehicles import load_vehicle, resolve_vehicle
+from fieldtest.io.vehicles import load_vehicle, resolve_vehicle, search_path
 from fieldtest.io.writers import FORMATS, SourceData, write_run
 from fieldtest.sim.scenario import Scenario, SimulatedRun, simulate_run
 
@@ -66,7 +66,7 @@ def write_simulation(sim: SimulatedRun, out_dir: Path, *, fmt: str, vehicle_ref:
 
 def simulate_to(scenario: Scenario, out_dir: Path, *, fmt: str, vehicles_dirs: tuple[Path, ...] = ()) -> Path:
     """Resolve the scenario's vehicle, simulate and write the run. Returns the run folder."""
-    path = resolve_vehicle(scenario.vehicle, search=vehicles_dirs)
+    path = resolve_vehicle(scenario.vehicle, search=search_path(vehicles_dirs))
     vehicle = load_vehicle(path)
     ref = scenario.vehicle if path.parent.name == "vehicles" and path.stem == scenario.vehicle else str(path)
     return write_simulation(simulate_run(vehicle, scenario), out_dir, fmt=fmt, vehicle_ref=ref)

@@ -32,6 +32,8 @@ class StageOutput:
     results: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     inputs: dict[str, str] = field(default_factory=dict)
+    #: information a user should see that is not a problem (e.g. a step skipped by choice)
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

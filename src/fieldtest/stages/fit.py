@@ -16,7 +16,7 @@ from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.filter import FILTERED
 from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED
-from fieldtest.stages.vehicle import run_vehicle
+from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
 NAME, VERSION = "fit", 1
 PREDICTED = "predicted.parquet"
@@ -107,9 +107,9 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         "limits": {"D": params.limit_D, "derailment": params.limit_derailment, "unloading": params.limit_unloading},
         "exceedances": [e.to_dict() for e in sorted(events, key=lambda e: e.start_s)],
     }
-    vehicle, why = run_vehicle(ctx)
+    vehicle = run_vehicle(ctx)
     if vehicle is None:
-        out.warnings.append(why)
+        out.notes.append(NO_VEHICLE)
         out.results["analytic"] = None
     else:
         out.results["analytic"] = closed_form(vehicle).to_dict()

@@ -155,9 +155,10 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
                                                     min_load=params.min_load_fraction * static_load / 2)
     defl = ("dz_sec_lee_m", "dz_sec_wind_m", "dz_pri_lee_m", "dz_pri_wind_m", "dy_sec_m", "dy_pri_m")
     if all(k in cols for k in defl):
-        vehicle, why = run_vehicle(ctx)
+        vehicle = run_vehicle(ctx)
         if vehicle is None:
-            out.warnings.append(f"deflections are logged but {why}")
+            out.notes.append("deflections are logged but run.toml names no vehicle: the posture from deflections "
+                             "is skipped")
         else:
             g = vehicle.geometry
             cols["roll_from_deflections_deg"], cols["lateral_from_deflections_m"] = indices.posture_from_deflections(
