@@ -15,11 +15,34 @@ from fieldtest.cli.common import (
     out_option,
     raw_argument,
     usage_errors,
+    vehicles_option,
     verbose_option,
 )
 
 
-@click.group(context_settings=CONTEXT_SETTINGS)
+class FieldtestGroup(click.Group):
+    """The command group; with ``--json`` anywhere on the line, usage errors come out as JSON too."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        import sys
+
+        argv = list(sys.argv[1:] if args is None else args)
+        if not standalone_mode or "--json" not in argv:
+            return super().main(argv, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            return super().main(argv, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.ClickException as exc:
+            import json
+
+            kind = "usage" if isinstance(exc, click.UsageError) else "error"
+            click.echo(json.dumps({"error": exc.format_message(), "kind": kind, "exit_code": exc.exit_code}))
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            click.echo('{"error": "aborted", "kind": "abort", "exit_code": 1}')
+            sys.exit(1)
+
+
+@click.group(cls=FieldtestGroup, context_settings=CONTEXT_SETTINGS)
 @click.version_option(__version__, "--version", prog_name="fieldtest")
 def cli() -> None:
     """Crosswind field tests of rail vehicles: calibrate D ≈ C·θ + E·y + j, report, monitor.
@@ -72,12 +95,10 @@ def pipeline_options(func):
                      help="Run on a Dask cluster at ADDRESS, or start a LocalCluster with 'local' (needs fieldtest[dask])."),
         click.option("--force", is_flag=True, help="Run every stage, even those whose lock record still holds."),
         click.option("--config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                     help="Campaign parameters (default: configs/campaigns/<campaign folder name>.toml if it exists)."),
+                     help="Campaign parameters (default: fieldtest.toml in the campaign folder, if it has one)."),
         click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
                      help="Override one parameter, e.g. --set filter.cutoff_hz=1.5 (repeatable)."),
-        click.option("--vehicles", "vehicles_dirs", multiple=True,
-                     type=click.Path(exists=True, file_okay=False, path_type=Path),
-                     help="Folder of vehicle files searched before configs/vehicles (repeatable)."),
+        vehicles_option,
     ]
     for option in reversed(options):
         func = option(func)
@@ -182,6 +203,7 @@ def main() -> None:
 
 # Command groups in their own modules register themselves on import.
 from fieldtest.cli import batch as _batch  # noqa: E402,F401
+from fieldtest.cli import info as _info  # noqa: E402,F401
 from fieldtest.cli import model as _model  # noqa: E402,F401
 from fieldtest.cli import report as _report  # noqa: E402,F401
 from fieldtest.cli import sim as _sim  # noqa: E402,F401

@@ -1,0 +1,204 @@
+"""The documents fieldtest writes, as pydantic models: results.json and coefficients.json.
+
+These models describe what :func:`fieldtest.io.results.build_results` and the campaign stage
+write, field by field, with the meaning and unit of each. They are the source of the JSON
+Schemas that ``fieldtest schema`` prints and that docs/schemas/ holds, and the tests
+validate real outputs against them, so the description cannot drift from the files.
+Any number that could not be computed is null.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+#: The files ``fieldtest schema`` describes.
+SCHEMA_NAMES = ("run-toml", "vehicle", "results", "coefficients")
+
+Number = float | None
+Interval = tuple[Number, Number]
+
+
+class _Doc(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RunError(_Doc):
+    stage: str = Field(description="the stage that failed (config, ingest, sync, filter, spectrum, fit, report, "
+                                   "predict, worker)")
+    message: str = Field(description="one line: the file, source, column or key, the value, and what would fix it")
+
+
+class Sync(_Doc):
+    method: Literal["pulse", "xcorr", "start"] = Field(
+        description="what fixed the clocks: a shared pulse, cross-correlation of D with posture, or the start stamps")
+    offset_s: Number = Field(description="s; t_wheelset = offset_s + (1 + drift_ppm·1e-6)·t_posture")
+    drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")
+    quality: Number = Field(description="1: pulse edges fitted exactly or a perfect correlation; 0: no confidence")
+    physical_lag_s: Number = Field(None, description="s; with a pulse only: lag of D behind roll (negative: D leads)")
+
+
+class SpectralPeak(_Doc):
+    freq_hz: Number = Field(description="Hz")
+    amplitude: Number = Field(description="single-sided amplitude, in the signal's unit")
+
+
+class Spectrum(_Doc):
+    dominant_hz: Number = Field(description="Hz; the highest peak of the amplitude spectrum inside band_hz")
+    amplitude: Number = Field(description="its single-sided amplitude, in the signal's unit (deg, m, 1, m/s²)")
+    resolution_hz: Number = Field(description="Hz; the spectrum's bin width (1 / record length)")
+    band_hz: Interval = Field(description="Hz; the band searched")
+    next_peaks: list[SpectralPeak] = Field(description="the next highest peaks in the band, highest first")
+
+
+class Fit(_Doc):
+    """One regression model. Coefficients carry their units in their names."""
+
+    C_per_deg: Number = Field(None, description="1/deg; D per degree of car-body roll")
+    E_per_m: Number = Field(None, description="1/m; D per metre of lateral displacement of the car-body's centre")
+    H_per_ms2: Number = Field(None, description="1/(m/s²); D per bogie lateral acceleration (D2, D1)")
+    I_per_ms2: Number = Field(None, description="1/(m/s²); D per wheelset lateral acceleration (D1)")
+    j: Number = Field(description="1; the intercept")
+    r2: Number = Field(description="1; coefficient of determination on the fitted samples")
+    rmse: Number = Field(description="1; root-mean-square residual of D")
+    n: int = Field(description="samples fitted (after decimation to fit.fit_rate_hz)")
+    n_eff: Number = Field(description="effective number of independent samples of the residual")
+    ci95: dict[str, Interval] = Field(description="95 % intervals from HAC (Newey–West) standard errors, "
+                                                  "by coefficient; the ones to quote")
+    ci95_ols: dict[str, Interval] = Field(description="95 % intervals that assume independent residuals (too narrow "
+                                                      "for autocorrelated series; for comparison)")
+    se_hac: dict[str, Number] = Field(description="HAC standard error of each coefficient, in its unit")
+    hac_maxlags: int = Field(description="lags of the HAC estimate")
+    residual_q025_q975: Interval = Field(description="1; 2.5 % and 97.5 % quantiles of the residual D − D_i")
+
+
+class Analytic(_Doc):
+    C_per_deg: Number = Field(description="1/deg; C from the vehicle's parameters (Eq. 17)")
+    E_per_m: Number = Field(description="1/m; E from the bogie's equilibrium")
+    H_per_ms2: Number = Field(description="1/(m/s²)")
+    I_per_ms2: Number = Field(description="1/(m/s²)")
+    P_st_N: Number = Field(description="N; the static wheelset load the coefficients are divided by")
+    A_N: Number = Field(description="N; the roll-stiffness term of C and E")
+    B_kg_m: Number = Field(description="kg·m; the bogie inertia term of H")
+
+
+class Peak(_Doc):
+    time_s: Number = Field(description="s on the wheelset clock")
+    D: Number = Field(description="1; the measured overturning coefficient (low-passed)")
+    D3: Number = Field(None, description="1; D3's prediction at that time")
+    cerr_D3: Number = Field(None, description="1; (D3 − D) / D")
+    D2: Number = Field(None, description="1")
+    cerr_D2: Number = Field(None, description="1; (D2 − D) / D")
+    D1: Number = Field(None, description="1")
+    cerr_D1: Number = Field(None, description="1; (D1 − D) / D")
+
+
+class Exceedance(_Doc):
+    index: str = Field(description="D, derailment, unloading (or D_hat in a prediction)")
+    start_s: Number = Field(description="s; first sample above the limit")
+    end_s: Number = Field(description="s; last sample above the limit")
+    max: Number = Field(description="1; the extreme inside, with its sign")
+    position_m: Number = Field(None, description="m along the line at the extreme, when the run logs position")
+
+
+class Limits(_Doc):
+    D: float = Field(description="1; overturning coefficient limit")
+    derailment: float = Field(description="1; Q/P limit")
+    unloading: float = Field(description="1; wheel unloading rate limit")
+
+
+class Safety(_Doc):
+    D_max: Number = Field(description="1; largest |D| (sign kept)")
+    derailment_max: Number = Field(description="1; largest Q/P on either wheel")
+    unloading_max: Number = Field(description="1; largest wheel unloading rate")
+    limits: Limits
+    exceedances: list[Exceedance] = Field(description="stretches above a limit, in time order")
+
+
+class PredictionInterval(_Doc):
+    q025: Number = Field(description="1; added to D̂ for the lower edge of the band")
+    q975: Number = Field(description="1; added to D̂ for the upper edge")
+
+
+class Prediction(_Doc):
+    """`fieldtest predict` only: D̂ from posture alone."""
+
+    model: str = Field(description="the model applied (D3)")
+    coefficients: dict[str, float] = Field(description="the coefficients applied, by name with unit")
+    prediction_interval: PredictionInterval
+    clock: Literal["posture"] = Field(description="times are seconds on the posture clock")
+    D_hat_max: Number = Field(description="1; largest |D̂|")
+    warning_level: float = Field(description="1")
+    limit: float = Field(description="1")
+    warnings: list[Exceedance] = Field(description="stretches where |D̂| exceeds the warning level")
+    exceedances: list[Exceedance] = Field(description="stretches where |D̂| exceeds the limit")
+    valid_fraction: Number = Field(description="1; share of grid samples where D̂ is defined")
+
+
+class Provenance(_Doc):
+    fieldtest_version: str
+    inputs: dict[str, str] = Field(description="raw file (relative to the run folder) → sha256:<hex>")
+    params: dict[str, dict] = Field(description="stage → the parameters it ran with")
+    stages: dict[str, int | None] = Field(description="stage → its version")
+    libraries: dict[str, str] = Field(description="library → version, for the numerical libraries")
+
+
+class Results(_Doc):
+    """``OUT/<run_id>/results.json``: everything a run produced, or why it failed."""
+
+    schema_: Literal["fieldtest.results/1"] = Field(alias="schema")
+    run_id: str
+    status: Literal["ok", "failed"]
+    errors: list[RunError] = Field(description="empty when the run is ok")
+    warnings: list[str] = Field(description="problems worth a look that did not stop the run, one line each")
+    notes: list[str] = Field([], description="information that is no problem (a step skipped by choice)")
+    sync: Sync | None
+    spectra: dict[str, Spectrum | None] = Field(
+        description="roll, lateral, D, ay_bogie, ay_wheelset → their dominant frequency; null when not logged")
+    fits: dict[str, Fit] = Field(description="D3 (C, E, j), D2 (+ H, needs ay_bogie), D1 (+ I, needs ay_wheelset)")
+    analytic: Analytic | None = Field(description="null when the run names no vehicle")
+    peaks: list[Peak] = Field(description="the largest maxima of |D| (fit.n_peaks), with each model's CerrD")
+    safety: Safety | None
+    prediction: Prediction | None = None
+    provenance: Provenance
+
+
+class CoefficientProvenance(_Doc):
+    fieldtest_version: str
+    generated: str = Field(description="UTC time the file was written (ISO 8601)")
+
+
+class Coefficients(_Doc):
+    """``OUT/coefficients.json``: the campaign's pooled D3 coefficients, for `fieldtest predict`."""
+
+    schema_: Literal["fieldtest.coefficients/1"] = Field(alias="schema")
+    model: Literal["D3"]
+    C_per_deg: float = Field(description="1/deg; pooled over the calibration runs (random effects)")
+    E_per_m: float = Field(description="1/m")
+    j: float = Field(description="1")
+    ci95: dict[str, Interval] = Field(description="95 % intervals of the pooled coefficients")
+    prediction_interval: PredictionInterval = Field(
+        description="2.5 % and 97.5 % quantiles of the residuals the pooled D3 leaves on the calibration runs")
+    residual_sd: float = Field(description="1; their standard deviation")
+    runs_agree: bool | None = Field(description="whether the runs' coefficients agree within their intervals; "
+                                                "null with one run")
+    filter: dict[str, float] = Field(description="cutoff_hz: the low-pass the coefficients were fitted after, Hz")
+    calibration_runs: list[str]
+    provenance: CoefficientProvenance
+
+
+def json_schema(name: str) -> dict:
+    """The JSON Schema of one of fieldtest's files: ``run-toml``, ``vehicle``, ``results`` or ``coefficients``.
+
+    Raises
+    ------
+    KeyError
+        For another name.
+    """
+    from fieldtest.core.vehicle import Vehicle
+    from fieldtest.io.runconfig import RunConfig
+
+    models = dict(zip(SCHEMA_NAMES, (RunConfig, Vehicle, Results, Coefficients), strict=True))
+    schema = models[name].model_json_schema(by_alias=True)
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}

@@ -1,0 +1,163 @@
+"""`fieldtest init` drafts a run.toml that reads the files as they are, or names what is left to fill in."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from daq import START, ingest, posture_signals
+
+from fieldtest.cli.main import cli
+from fieldtest.io.draft import draft_run, match_signal
+
+T, ROLL, LAT = posture_signals()
+SAMPLE = Path(__file__).parent.parent / "data" / "raw" / "sample"
+
+
+@pytest.mark.parametrize(("name", "signal", "unit"), [
+    ("Roll [°]", "roll", "deg"), ("P_li kN", "P_left", "kN"), ("P_re [kN]", "P_right", "kN"),
+    ("Querversatz (mm)", "lateral", "mm"), ("ay_axlebox_ms2", "ay_wheelset", "m/s^2"), ("Wankwinkel", "roll", None),
+    ("dz_sec_left_mm", "dz_sec_left", "mm"), ("PPS", "sync", None), ("wind_dir_deg", "wind_direction", "deg"),
+])
+def test_names_map_to_signals(name, signal, unit):
+    got, got_unit, _ = match_signal(name)
+    assert (got, got_unit) == (signal, unit)
+
+
+def test_unknown_names_are_not_guessed():
+    assert match_signal("Temperatur_Lager") is None
+
+
+def _draft_and_ingest(run: Path, out: Path):
+    text, todo = draft_run(run)
+    (run / "run.toml").write_text(text)
+    outcome, tables = ingest(run, out)
+    return text, todo, outcome, tables
+
+
+def _check_posture(tables, n=T.size):
+    cols, _ = tables["posture"]
+    assert cols["time_s"].size == n
+    np.testing.assert_allclose(cols["roll_deg"], ROLL[:n], atol=1e-6)
+    np.testing.assert_allclose(cols["lateral_m"], LAT[:n], atol=1e-8)
+
+
+def test_catman_layout(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    rows = [f"{t:.6f}\t{r:.9f}\t{y * 1000:.9f}" for t, r, y in zip(T, ROLL, LAT)]
+    (run / "posture.txt").write_text("\n".join(["catman Export", "Datei: R01.bin", "Zeit\tRollwinkel\tQuerversatz",
+                                                "s\t°\tmm", *rows]) + "\n")
+    text, todo, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert "delimiter = \"\\t\"" in text and "skip_rows = 2" in text and "units_row = true" in text
+    _check_posture(tables)
+    assert todo == ["leeward_side: the side the crosswind blows toward"]
+
+
+def test_dewesoft_layout_with_decimal_commas_and_cp1252(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    rows = [f"{t:.6f};{r:.9f};{y * 1000:.9f}".replace(".", ",") for t, r, y in zip(T, ROLL, LAT)]
+    (run / "posture.csv").write_bytes("\r\n".join(["Dewesoft;R01", "Time;Roll;Lateral", "[s];[°];[mm]", *rows])
+                                      .encode("cp1252"))
+    text, _, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert 'decimal = ","' in text and 'encoding = "cp1252"  # CHECK' in text
+    _check_posture(tables)
+
+
+def test_camera_with_iso_stamps_at_50_hz(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    t, roll, lat = posture_signals(rate_hz=50.0)
+    stamps = [(START + dt.timedelta(seconds=float(x))).isoformat(sep=" ", timespec="milliseconds") for x in t]
+    (run / "camera.csv").write_text("\n".join(["timestamp,roll_deg,y_mm",
+                                               *(f"{s},{r:.9f},{y * 1000:.9f}" for s, r, y in zip(stamps, roll, lat))])
+                                    + "\n")
+    text, _, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert 'time = "timestamp"' in text
+    cols, meta = tables["posture"]
+    assert cols["time_s"].size == t.size and meta["start"].startswith("2016-05-12T14:03:11.250")
+
+
+def test_millisecond_counter_gets_its_time_unit(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "p.csv").write_text("\n".join(["t_ms,roll_deg,lateral_m", *(f"{round(x * 1e3, 6)},{r:.9f},{y:.9f}"
+                                                                   for x, r, y in zip(T, ROLL, LAT))]) + "\n")
+    text, todo, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert 'time_unit = "ms"' in text
+    assert outcome.ok, (outcome.errors, text)
+    _check_posture(tables)
+
+
+def test_tdms_with_a_slow_group(tmp_path):
+    from nptdms import ChannelObject, GroupObject, TdmsWriter
+
+    run = tmp_path / "R"
+    run.mkdir()
+    fast = {"wf_increment": 1 / 260, "wf_start_offset": 0.0, "unit_string": "deg"}
+    with TdmsWriter(run / "p.tdms") as writer:
+        writer.write_segment([GroupObject("DAQ"), ChannelObject("DAQ", "Roll", ROLL, properties=fast),
+                              ChannelObject("DAQ", "Lateral", LAT, properties={**fast, "unit_string": "m"}),
+                              GroupObject("GPS"),
+                              ChannelObject("GPS", "Speed", np.full(100, 69.4),
+                                            properties={"wf_increment": 0.1, "unit_string": "m/s"})])
+    text, _, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert 'group = "DAQ"' in text
+    assert outcome.ok, (outcome.errors, text)
+    _check_posture(tables)
+
+
+def test_unmappable_columns_are_named_as_work_left(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "p.csv").write_text("\n".join(["time_s,roll_deg,chan7", *(f"{x:.6f},{r:.6f},{y:.6f}"
+                                                                     for x, r, y in zip(T, ROLL, LAT))]) + "\n")
+    text, todo, _, _ = _draft_and_ingest(run, tmp_path / "out")
+    assert "[sources.posture.channels.lateral]: no column maps to it" in todo
+    assert "# not mapped: chan7" in text
+    (run / "p.csv").write_text("\n".join(["time_s,roll,lateral_m", *(f"{x:.6f},{r:.6f},{y:.6f}"
+                                                                       for x, r, y in zip(T, ROLL, LAT))]) + "\n")
+    text, todo = draft_run(run)
+    assert "[sources.posture.channels.roll] unit" in todo and "CHECK: fill in the unit of 'roll'" in text
+
+
+def test_init_never_overwrites_without_force(tmp_path):
+    run = tmp_path / "R"
+    shutil.copytree(SAMPLE / "R01", run)
+    before = (run / "run.toml").read_text()
+    result = CliRunner().invoke(cli, ["init", str(run)])
+    assert result.exit_code == 2 and "--force" in result.output
+    assert (run / "run.toml").read_text() == before
+    printed = CliRunner().invoke(cli, ["init", str(run), "--stdout"])
+    assert printed.exit_code == 0 and "[sources.posture]" in printed.output
+
+
+def test_drafts_of_the_sample_runs_give_the_shipped_coefficients(tmp_path):
+    from fieldtest.runner.run import process_campaign
+    from fieldtest.stages.params import Params, ReportParams
+
+    params = Params(report=ReportParams(pdf=False))
+    drafted = tmp_path / "drafted"
+    for run in ("R01", "R02", "R03"):
+        (drafted / run).mkdir(parents=True)
+        for f in (SAMPLE / run).iterdir():
+            if f.name != "run.toml":
+                shutil.copy(f, drafted / run / f.name)
+        result = CliRunner().invoke(cli, ["init", str(drafted / run)])
+        assert result.exit_code == 0, result.output
+    assert all(o.ok for o in process_campaign(drafted, tmp_path / "out_drafted", params=params, campaign=False))
+    assert all(o.ok for o in process_campaign(SAMPLE, tmp_path / "out_shipped", params=params, campaign=False))
+    for run in ("R01", "R02", "R03"):
+        got = json.loads((tmp_path / "out_drafted" / run / "results.json").read_text())["fits"]["D3"]
+        want = json.loads((tmp_path / "out_shipped" / run / "results.json").read_text())["fits"]["D3"]
+        for key in ("C_per_deg", "E_per_m"):
+            assert got[key] == pytest.approx(want[key], rel=0.01), (run, key)
