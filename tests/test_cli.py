@@ -115,3 +115,16 @@ def test_help_and_version_import_nothing_heavy():
                  ("numpy", "scipy", "matplotlib", "polars", "pyarrow", "pandas", "statsmodels", "weasyprint",
                   "nptdms", "asammdf", "pint", "jinja2", "rich", "pydantic")}
         assert heavy == set(), (args, sorted(heavy)[:5])
+
+
+def test_json_usage_errors_are_json(tmp_path):
+    from fieldtest.cli.main import cli as group
+
+    result = CliRunner().invoke(group, ["run", str(tmp_path / "missing"), "--out", str(tmp_path / "o"), "--json"])
+    assert result.exit_code == 2
+    doc = json.loads(result.output)
+    assert doc["kind"] == "usage" and "does not exist" in doc["error"] and doc["exit_code"] == 2
+    (tmp_path / "empty").mkdir()
+    result = CliRunner().invoke(group, ["run", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), "--json"])
+    doc = json.loads(result.output)
+    assert result.exit_code == 2 and "holds no run folder" in doc["error"]

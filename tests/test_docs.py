@@ -58,3 +58,20 @@ def test_worked_examples_read_as_documented(tmp_path, text, snippet):
     cols, meta = tables[name]
     assert cols["time_s"].size == 3
     assert all(v.size == 3 for v in cols.values())
+
+
+def test_the_api_walkthrough_runs(tmp_path, monkeypatch):
+    import shutil
+
+    repo = DOC.parent.parent
+    shutil.copytree(repo / "data" / "raw" / "sample", tmp_path / "data" / "raw" / "sample")
+    (tmp_path / "configs" / "campaigns").mkdir(parents=True)
+    shutil.copy(repo / "configs" / "campaigns" / "sample.toml", tmp_path / "configs" / "campaigns")
+    monkeypatch.chdir(tmp_path)
+    text = (repo / "docs" / "api.md").read_text(encoding="utf-8")
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, flags=re.S))
+    namespace: dict = {}
+    exec(compile(code, "docs/api.md", "exec"), namespace)  # noqa: S102 - the documented example, as a user runs it
+    assert all(o.ok for o in namespace["outcomes"])
+    assert namespace["fits"].loc[("D3", "C_per_deg"), "estimate"] == namespace["d3"]["C_per_deg"]
+    assert (tmp_path / "reports" / "notebook" / "R03-D3.png").stat().st_size > 10_000

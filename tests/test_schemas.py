@@ -45,3 +45,14 @@ def test_a_failed_run_validates(tmp_path):
     assert not outcome.ok
     doc = Results.model_validate(json.loads((tmp_path / "out" / "R" / "results.json").read_text()))
     assert doc.status == "failed" and doc.errors[0].stage == "config"
+
+
+def test_docs_results_md_describes_every_field():
+    from fieldtest.io import schemas
+
+    text = (Path(__file__).parent.parent / "docs" / "results.md").read_text(encoding="utf-8")
+    models = [m for m in vars(schemas).values() if isinstance(m, type) and issubclass(m, schemas._Doc)
+              and m is not schemas._Doc]
+    missing = [f"{m.__name__}.{f.alias or n}" for m in models for n, f in m.model_fields.items()
+               if f"| `{f.alias or n}` |" not in text]
+    assert not missing, missing

@@ -2,7 +2,7 @@
 
 Two independent routes give the same numbers, and a test holds them to it:
 
-* :func:`closed_form`: the algebra of METHOD.md, with A and B derived from the bogie frame's
+* :func:`closed_form`: the algebra of docs/model.md, with A and B derived from the bogie frame's
   lateral and roll equilibrium;
 * :func:`static_solve`: the same four equilibrium and kinematic equations assembled as a
   matrix and solved numerically for unit posture inputs, then put through Eq. (18).
@@ -64,7 +64,7 @@ def _terms(v: Vehicle):
 
 
 def closed_form(vehicle: Vehicle) -> Analytic:
-    """C, E, H and I in closed form (METHOD.md, Eqs. 17-25)."""
+    """C, E, H and I in closed form (docs/model.md, Eqs. 17-25)."""
     t = _terms(vehicle)
     KPv, KPt, KSv, KSt = t["KPv"], t["KPt"], t["KSv"], t["KSt"]
     bP, bS, b, r, P = t["bP"], t["bS"], t["b"], t["r"], t["P"]

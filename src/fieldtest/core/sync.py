@@ -1,6 +1,6 @@
 """Map the posture clock onto the wheelset clock: ``t_w = offset + (1 + drift·1e-6)·t_p``.
 
-Three methods, best first (METHOD.md, "Synchronising two acquisition systems"):
+Three methods, best first (docs/signal.md):
 
 1. ``pulse``: a shared pulse recorded by both systems. Rising edges are located to a
    fraction of a sample, matched (the start stamps pick the right match among candidates),

@@ -1,6 +1,6 @@
 """The vehicle parameters that the analytic coefficients and the simulator need.
 
-Conventions follow METHOD.md: primary stiffness and damping are per axle box, secondary per
+Conventions follow docs/model.md: primary stiffness and damping are per axle box, secondary per
 side (air spring), b_P and b_S are the semi-spacings of the primary and secondary springs,
 b is half the distance between the wheel–rail contact points and r the rolling radius.
 Heights are above the top of rail. Everything is SI.
@@ -62,7 +62,7 @@ class Aero(_Section):
 
 
 class Vehicle(_Section):
-    """A vehicle file (``configs/vehicles/*.toml``)."""
+    """A vehicle file (docs/vehicles.md; the shipped ones are in ``fieldtest/data/vehicles``)."""
 
     name: str
     source: str = ""

@@ -112,7 +112,7 @@ class Safety(_Doc):
     D_max: Number = Field(description="1; largest |D| (sign kept)")
     derailment_max: Number = Field(description="1; largest Q/P on either wheel")
     unloading_max: Number = Field(description="1; largest wheel unloading rate")
-    limits: Limits
+    limits: Limits = Field(description="the limits the exceedances are judged against")
     exceedances: list[Exceedance] = Field(description="stretches above a limit, in time order")
 
 
@@ -126,7 +126,7 @@ class Prediction(_Doc):
 
     model: str = Field(description="the model applied (D3)")
     coefficients: dict[str, float] = Field(description="the coefficients applied, by name with unit")
-    prediction_interval: PredictionInterval
+    prediction_interval: PredictionInterval = Field(description="the band added to D̂")
     clock: Literal["posture"] = Field(description="times are seconds on the posture clock")
     D_hat_max: Number = Field(description="1; largest |D̂|")
     warning_level: float = Field(description="1")
@@ -137,7 +137,7 @@ class Prediction(_Doc):
 
 
 class Provenance(_Doc):
-    fieldtest_version: str
+    fieldtest_version: str = Field(description="the fieldtest that wrote the file")
     inputs: dict[str, str] = Field(description="raw file (relative to the run folder) → sha256:<hex>")
     params: dict[str, dict] = Field(description="stage → the parameters it ran with")
     stages: dict[str, int | None] = Field(description="stage → its version")
@@ -147,33 +147,33 @@ class Provenance(_Doc):
 class Results(_Doc):
     """``OUT/<run_id>/results.json``: everything a run produced, or why it failed."""
 
-    schema_: Literal["fieldtest.results/1"] = Field(alias="schema")
-    run_id: str
-    status: Literal["ok", "failed"]
+    schema_: Literal["fieldtest.results/1"] = Field(alias="schema", description="the format and its version")
+    run_id: str = Field(description="run.toml's run_id, else the run folder's name")
+    status: Literal["ok", "failed"] = Field(description="failed when any stage failed; errors says why")
     errors: list[RunError] = Field(description="empty when the run is ok")
     warnings: list[str] = Field(description="problems worth a look that did not stop the run, one line each")
     notes: list[str] = Field([], description="information that is no problem (a step skipped by choice)")
-    sync: Sync | None
+    sync: Sync | None = Field(description="how the posture clock maps onto the wheelset clock; null before sync ran")
     spectra: dict[str, Spectrum | None] = Field(
         description="roll, lateral, D, ay_bogie, ay_wheelset → their dominant frequency; null when not logged")
     fits: dict[str, Fit] = Field(description="D3 (C, E, j), D2 (+ H, needs ay_bogie), D1 (+ I, needs ay_wheelset)")
     analytic: Analytic | None = Field(description="null when the run names no vehicle")
     peaks: list[Peak] = Field(description="the largest maxima of |D| (fit.n_peaks), with each model's CerrD")
-    safety: Safety | None
-    prediction: Prediction | None = None
-    provenance: Provenance
+    safety: Safety | None = Field(description="maxima and exceedances of the safety indices; null before fit ran")
+    prediction: Prediction | None = Field(None, description="fieldtest predict only")
+    provenance: Provenance = Field(description="what produced these numbers")
 
 
 class CoefficientProvenance(_Doc):
-    fieldtest_version: str
+    fieldtest_version: str = Field(description="the fieldtest that wrote the file")
     generated: str = Field(description="UTC time the file was written (ISO 8601)")
 
 
 class Coefficients(_Doc):
     """``OUT/coefficients.json``: the campaign's pooled D3 coefficients, for `fieldtest predict`."""
 
-    schema_: Literal["fieldtest.coefficients/1"] = Field(alias="schema")
-    model: Literal["D3"]
+    schema_: Literal["fieldtest.coefficients/1"] = Field(alias="schema", description="the format and its version")
+    model: Literal["D3"] = Field(description="the model the coefficients belong to")
     C_per_deg: float = Field(description="1/deg; pooled over the calibration runs (random effects)")
     E_per_m: float = Field(description="1/m")
     j: float = Field(description="1")
@@ -184,8 +184,8 @@ class Coefficients(_Doc):
     runs_agree: bool | None = Field(description="whether the runs' coefficients agree within their intervals; "
                                                 "null with one run")
     filter: dict[str, float] = Field(description="cutoff_hz: the low-pass the coefficients were fitted after, Hz")
-    calibration_runs: list[str]
-    provenance: CoefficientProvenance
+    calibration_runs: list[str] = Field(description="run ids of the runs pooled")
+    provenance: CoefficientProvenance = Field(description="what produced these numbers")
 
 
 def json_schema(name: str) -> dict:

@@ -68,7 +68,7 @@ def _optional_table(path: Path, columns: list[str] | None = None):
 
 def run_context(root: Path) -> dict:
     """Everything the run template shows, with its figures as inline SVG."""
-    results = {"status": "failed", "errors": [], "warnings": [], "sync": None, "spectra": {}, "fits": {},
+    results = {"status": "failed", "errors": [], "warnings": [], "notes": [], "sync": None, "spectra": {}, "fits": {},
                "analytic": None, "peaks": [], "safety": None, "provenance": {},
                **(_read_json(root / "results.json") or {})}
     ingest, sync_s = _summary(root, "ingest"), _summary(root, "sync")
