@@ -224,3 +224,25 @@ def test_predict_rejects_a_file_that_is_not_coefficients(tmp_path):
     result = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(bad), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2
     assert "is not a fieldtest coefficients file" in result.output
+
+
+def test_predict_warns_on_disagreeing_coefficients_and_strict_refuses(sim_campaign, tmp_path):
+    from synth import write_simple_run
+
+    out, _, _ = sim_campaign
+    doc = json.loads((out / "coefficients.json").read_text())
+    assert set(doc["agreement"]) == {"C_per_deg", "E_per_m", "j"}
+    doc["runs_agree"] = False
+    doc["agreement"]["C_per_deg"].update(agree=False, p_homogeneity=0.003, i2=0.85)
+    coefficients = tmp_path / "disagree.json"
+    coefficients.write_text(json.dumps(doc))
+    run = write_simple_run(tmp_path / "raw" / "R1", "csv", duration_s=20.0)
+    result = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(coefficients),
+                                      "--out", str(tmp_path / "o")])
+    assert result.exit_code == 0, result.output
+    warnings = json.loads((tmp_path / "o" / "R1" / "results.json").read_text())["warnings"]
+    assert any("calibration runs that disagree on C_per_deg (p = 0.003, I² = 85%)" in w for w in warnings), warnings
+    strict = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(coefficients),
+                                      "--out", str(tmp_path / "o2"), "--strict"])
+    assert strict.exit_code == 1
+    assert "refused (--strict)" in strict.output and not (tmp_path / "o2").exists()

@@ -68,6 +68,10 @@ class UnitError(IngestError):
     """A unit string is unknown or of the wrong kind for its signal."""
 
 
+class CalibrationError(FieldtestError, ValueError):
+    """Calibrated coefficients are not fit for the use asked of them (e.g. from runs that disagree)."""
+
+
 class SignalError(FieldtestError, ValueError):
     """Arguments to a signal-processing function are out of range (e.g. cut-off ≥ Nyquist)."""
 

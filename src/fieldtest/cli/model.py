@@ -65,11 +65,13 @@ def coefficients(vehicle: str, vehicles_dirs: tuple[Path, ...], as_json: bool, v
 @out_option
 @click.option("--warning-level", type=float, default=0.6, show_default=True, help="|D̂| that raises a warning.")
 @click.option("--limit", type=float, default=0.8, show_default=True, help="|D̂| limit.")
+@click.option("--strict", is_flag=True,
+              help="Refuse coefficients from calibration runs that disagree (exit 1) instead of warning.")
 @json_option
 @verbose_option
 @handle_errors
-def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float, limit: float, as_json: bool,
-            verbose: bool) -> None:
+def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float, limit: float, strict: bool,
+            as_json: bool, verbose: bool) -> None:
     """Estimate D from posture alone, for every run folder under RAW.
 
     Applies calibrated coefficients to the posture log (roll and lateral), low-passed as in
@@ -86,5 +88,5 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
 
     with usage_errors():
         outcomes = predict_campaign(raw, out, coefficients_file=coefficients_file, warning_level=warning_level,
-                                    limit=limit)
+                                    limit=limit, strict=strict)
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

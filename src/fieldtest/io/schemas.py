@@ -164,6 +164,14 @@ class Results(_Doc):
     provenance: Provenance = Field(description="what produced these numbers")
 
 
+class Agreement(_Doc):
+    agree: bool | None = Field(description="Cochran's Q finds no difference between the runs (p ≥ 0.05); "
+                                           "null with one run")
+    p_homogeneity: Number = Field(description="p-value of Cochran's Q")
+    i2: Number = Field(description="1; share of the spread between runs that is real, not noise (I²)")
+    tau2: Number = Field(description="between-run variance of the coefficient, in its unit squared")
+
+
 class CoefficientProvenance(_Doc):
     fieldtest_version: str = Field(description="the fieldtest that wrote the file")
     generated: str = Field(description="UTC time the file was written (ISO 8601)")
@@ -181,8 +189,9 @@ class Coefficients(_Doc):
     prediction_interval: PredictionInterval = Field(
         description="2.5 % and 97.5 % quantiles of the residuals the pooled D3 leaves on the calibration runs")
     residual_sd: float = Field(description="1; their standard deviation")
-    runs_agree: bool | None = Field(description="whether the runs' coefficients agree within their intervals; "
-                                                "null with one run")
+    runs_agree: bool | None = Field(description="whether the runs' slopes (C, E) agree within their intervals "
+                                                "(Cochran's Q, p ≥ 0.05); null with one run")
+    agreement: dict[str, Agreement] = Field(description="coefficient → how well the runs agree on it")
     filter: dict[str, float] = Field(description="cutoff_hz: the low-pass the coefficients were fitted after, Hz")
     calibration_runs: list[str] = Field(description="run ids of the runs pooled")
     provenance: CoefficientProvenance = Field(description="what produced these numbers")

@@ -13,7 +13,7 @@ from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.errors import CalibrationError, ConfigError, FieldtestError
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
 from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
@@ -382,15 +382,22 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
 
 
 def predict_campaign(raw: Path, out: Path, *, coefficients_file: Path, warning_level: float = 0.6,
-                     limit: float = 0.8, **kwargs) -> list[RunOutcome]:
-    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``."""
-    from fieldtest.stages.predict import check_coefficients
+                     limit: float = 0.8, strict: bool = False, **kwargs) -> list[RunOutcome]:
+    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``.
+
+    Coefficients from calibration runs that disagree are used with a warning in every
+    run's results; with ``strict`` they are refused (:class:`CalibrationError`).
+    """
+    from fieldtest.stages.predict import check_coefficients, disagreement
 
     try:
         doc = json.loads(coefficients_file.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise ConfigError(f"cannot be read as JSON: {exc}", file=str(coefficients_file)) from exc
     check_coefficients(doc, file=str(coefficients_file))
+    if strict and (why := disagreement(doc)):
+        raise CalibrationError(f"refused (--strict): {why}", file=str(coefficients_file),
+                               hint="Calibrate on runs that agree, or drop --strict to use them with a warning.")
     params = PredictPipelineParams(predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
     return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES, **kwargs)
 

@@ -105,6 +105,7 @@ def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict
         "prediction_interval": {"q025": float(np.quantile(res, 0.025)), "q975": float(np.quantile(res, 0.975))},
         "residual_sd": float(np.std(res)),
         "runs_agree": agree,
+        "agreement": {k: {key: d3[k][key] for key in ("agree", "p_homogeneity", "i2", "tau2")} for k in spec.names},
         "filter": {"cutoff_hz": _cutoff(runs)},
         "calibration_runs": [r["run_id"] for r in runs],
         "provenance": {"fieldtest_version": __version__,

@@ -21,6 +21,17 @@ NAME, VERSION = "predict", 2
 PREDICTED = "predicted.parquet"
 
 
+def disagreement(doc: dict) -> str | None:
+    """A sentence when coefficients.json comes from calibration runs that disagree, else None."""
+    if doc.get("runs_agree") is not False:
+        return None
+    parts = [f"{name} (p = {a['p_homogeneity']:.2g}, I² = {a['i2']:.0%})" for name, a in doc.get("agreement", {}).items()
+             if a.get("agree") is False and a.get("p_homogeneity") is not None and name != "j"]
+    which = ", ".join(parts) or "C or E"
+    return (f"the coefficients come from calibration runs that disagree on {which}: their pooled values average over "
+            "real differences between runs, and D̂ may be off on any one train")
+
+
 def check_coefficients(doc: dict, *, file: str) -> dict:
     """The coefficients of a coefficients.json, or a ConfigError that says what is missing."""
     if doc.get("schema") != COEFFICIENTS_SCHEMA:
@@ -57,6 +68,8 @@ def run(ctx: RunContext, params: PredictParams) -> StageOutput:
     warn = exceedances("D_hat", grid, D_hat, limit=params.warning_level, valid=valid)
     over = exceedances("D_hat", grid, D_hat, limit=params.limit, valid=valid)
     out = StageOutput()
+    if why := disagreement(doc):
+        out.warnings.append(why)
     if spikes:
         out.warnings.append("posture: removed " + ", ".join(f"{n} spike(s) in {k}" for k, n in spikes.items()))
     if over:
