@@ -1,10 +1,17 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# CI replays the same examples every run (a red build must be reproducible); a developer's
+# run explores new ones, and Hypothesis keeps what it finds in .hypothesis/ to replay.
+settings.register_profile("ci", derandomize=True)
+settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 sys.path.insert(0, str(Path(__file__).parent))
 

@@ -104,3 +104,17 @@ def test_damaged_binary_files_give_ingest_errors_only(tmp_path, binary_runs, fmt
         read_binary(path, spec)
     except FieldtestError:
         pass
+
+
+def test_a_first_time_of_infinity_is_an_ingest_error(tmp_path):
+    # found by the fuzzer: '1E400' parses as inf, which once reached the epoch conversion
+    # (-inf and NaN are no epoch; ingest's time check refuses them)
+    path = tmp_path / "x.csv"
+    for cell in ("1E400", "inf"):
+        path.write_text(f"time_s,roll_deg,lat\n{cell},1,2\n0,1,2\n")
+        try:
+            read_source(path, SPEC, source="posture")
+        except FieldtestError as exc:
+            assert "time" in str(exc)
+        else:
+            raise AssertionError(f"{cell} was accepted as a time")

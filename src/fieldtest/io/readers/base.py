@@ -185,16 +185,18 @@ def epoch(value: float | int, unit: str, *, column: str | None = None) -> dt.dat
     Raises
     ------
     IngestError
-        When the value lies beyond the year 9999 (a time column in another unit).
+        When the value is not finite, or lies beyond the year 9999 (a time column in another unit).
     """
     per_s = {"s": 1, "ms": 10**3, "us": 10**6, "ns": 10**9}[unit]
+    if not np.isfinite(value):
+        raise IngestError(f"time is not a finite number at data row 1 (value {float(value)})", column=column, row=1)
     whole, rest = divmod(value, per_s)
     try:
         return dt.datetime(1970, 1, 1, tzinfo=dt.UTC) + dt.timedelta(seconds=int(whole),
                                                                      microseconds=rest * 1e6 / per_s)
     except OverflowError:
-        raise IngestError(f"time starts at {value:g} {unit}, past the year 9999 as a Unix time", column=column,
-                          hint="Check time_unit.") from None
+        raise IngestError(f"time starts at {float(value):g} {unit}, past the year 9999 as a Unix time",
+                          column=column, hint="Check time_unit.") from None
 
 
 def onto(time: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
