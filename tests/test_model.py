@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from fieldtest.cli.main import cli
 from fieldtest.core.analytic import closed_form, static_solve
 from fieldtest.core.models import MODELS
-from fieldtest.core.regression import effective_n, fit_model, hac_lag
+from fieldtest.core.regression import andrews_lag, effective_n, fit_model
 from fieldtest.core.safety import exceedances
 from fieldtest.io.vehicles import DEFAULT_DIR, load_vehicle
 
@@ -62,10 +62,24 @@ def _ar1(n, phi, rng):
 def test_effective_n_of_white_and_ar1_noise():
     rng = np.random.default_rng(0)
     white = rng.standard_normal(20_000)
-    assert effective_n(white, hac_lag(white)) == pytest.approx(20_000, rel=0.1)
+    ones = np.ones((20_000, 1))
+    assert effective_n(white, andrews_lag(ones, white)) == pytest.approx(20_000, rel=0.1)
     ar = _ar1(20_000, 0.9, rng)
     theory = 20_000 * (1 - 0.9) / (1 + 0.9)
-    assert effective_n(ar, hac_lag(ar)) == pytest.approx(theory, rel=0.35)
+    assert effective_n(ar, andrews_lag(ones, ar)) == pytest.approx(theory, rel=0.35)
+
+
+def test_effective_n_per_coefficient_matches_the_variance_inflation():
+    """x and u AR(1) with ρ = 0.9: the slope's variance is inflated by (1 + ρ²)/(1 − ρ²) ≈ 9.5."""
+    rng = np.random.default_rng(3)
+    n, rho = 20_000, 0.9
+    theory = n * (1 - rho * rho) / (1 + rho * rho)
+    got = []
+    for _ in range(8):
+        cols = {"roll_deg": _ar1(n, rho, rng), "lateral_m": 0.02 * rng.standard_normal(n)}
+        D = 0.13 * cols["roll_deg"] + 1.8 * cols["lateral_m"] + 0.01 + 0.05 * _ar1(n, rho, rng)
+        got.append(fit_model(MODELS["D3"], cols, D).n_eff["C_per_deg"])
+    assert np.median(got) == pytest.approx(theory, rel=0.25)
 
 
 def test_hac_intervals_cover_and_ols_ones_do_not():
@@ -115,7 +129,7 @@ def test_hac_intervals_are_wider_than_ols(sim_campaign, run):
         hac = np.diff(fit["ci95"][key])[0]
         ols = np.diff(fit["ci95_ols"][key])[0]
         assert hac > 2 * ols, key
-    assert fit["n_eff"] < fit["n"] / 3
+    assert fit["n_eff"]["C_per_deg"] < fit["n"] / 3 and fit["n_eff_residual"] < fit["n"] / 3
 
 
 @pytest.mark.parametrize("run", PULSED)
@@ -246,3 +260,17 @@ def test_predict_warns_on_disagreeing_coefficients_and_strict_refuses(sim_campai
                                       "--out", str(tmp_path / "o2"), "--strict"])
     assert strict.exit_code == 1
     assert "refused (--strict)" in strict.output and not (tmp_path / "o2").exists()
+
+
+def test_the_anti_roll_bar_enters_the_analytic_coefficients():
+    from fieldtest.core.analytic import closed_form, static_solve
+
+    bench = load_vehicle(DEFAULT_DIR / "manchester-benchmark.toml")
+    assert bench.secondary.anti_roll_bar_Nm_per_rad > 0
+    without = bench.model_copy(update={"secondary": bench.secondary.model_copy(update={"anti_roll_bar_Nm_per_rad": 0.0})})
+    assert closed_form(bench).C_per_deg == pytest.approx(0.140, abs=0.001)
+    assert closed_form(without).C_per_deg == pytest.approx(0.078, abs=0.001)
+    for v in (bench, without):
+        a, b = closed_form(v), static_solve(v)
+        for key in ("C_per_deg", "E_per_m", "H_per_ms2"):
+            assert getattr(a, key) == pytest.approx(getattr(b, key), rel=1e-10)

@@ -12,7 +12,8 @@ car-body on the bogie at the secondary, θ_Ws, y_Ws of the bogie on its wheelset
 
 * lateral: ``2 K_St y_B − 4 K_Pt y_Ws = −m_B a_yB``;
 * roll about its centre of gravity:
-  ``4 K_Pv b_P² θ_Ws = 2 K_Sv b_S² θ_B + [2 K_St (h_S − h_B) + W_C] y_B + 4 K_Pt (h_B − r) y_Ws``,
+  ``4 K_Pv b_P² θ_Ws = (2 K_Sv b_S² + K_arb) θ_B + [2 K_St (h_S − h_B) + W_C] y_B + 4 K_Pt (h_B − r) y_Ws``,
+  with K_arb the anti-roll bar's roll stiffness (it acts beside the secondary springs),
   where the secondary lateral force acts h_S − h_B above the bogie's centre, the primary
   lateral force h_B − r below it, and W_C = m_C g / 2 is the car-body weight on this bogie,
   whose seat the secondary's lateral deflection y_B shifts (the gravity term);
@@ -60,6 +61,7 @@ def _terms(v: Vehicle):
         "bP": g.primary_semi_spacing_m, "bS": g.secondary_semi_spacing_m, "b": g.contact_half_distance_m,
         "r": g.rolling_radius_m, "hS": g.secondary_height_m, "hB": g.bogie_cg_height_m,
         "mB": m.bogie_kg, "mWs": m.wheelset_kg, "WC": m.carbody_kg / 2 * G0, "P": v.P_st_N,
+        "Karb": s.anti_roll_bar_Nm_per_rad,
     }
 
 
@@ -68,8 +70,10 @@ def closed_form(vehicle: Vehicle) -> Analytic:
     t = _terms(vehicle)
     KPv, KPt, KSv, KSt = t["KPv"], t["KPt"], t["KSv"], t["KSt"]
     bP, bS, b, r, P = t["bP"], t["bS"], t["b"], t["r"], t["P"]
-    kp, ks = KPv * bP**2, KSv * bS**2
-    C_rad = 2 * KPv * KSv * bS**2 * bP**2 / ((2 * kp + ks) * b * P)
+    # the secondary's roll stiffness per bogie is 2·K_Sv·b_S² plus the anti-roll bar's, in series
+    # with the primary's 4·K_Pv·b_P²; ks is half of it, as the paper's per-side terms have it
+    kp, ks = KPv * bP**2, KSv * bS**2 + t["Karb"] / 2
+    C_rad = 2 * kp * ks / ((2 * kp + ks) * b * P)
     G1 = 2 * KSt * (t["hS"] - t["hB"]) + t["WC"]  # moment on the bogie per metre of y_B
     G2 = 4 * KPt * (t["hB"] - r)  # moment on the bogie per metre of y_Ws
     S = 4 * KPt + 2 * KSt
@@ -90,7 +94,7 @@ def static_solve(vehicle: Vehicle) -> Analytic:
         [1.0, 1.0, 0.0, 0.0],  # θ_B + θ_Ws = θ_C
         [0.0, 0.0, 1.0, 1.0],  # y_B + y_Ws = y_C
         [0.0, 0.0, -4 * KPt, 2 * KSt],  # bogie lateral
-        [4 * KPv * t["bP"] ** 2, -2 * KSv * t["bS"] ** 2, -4 * KPt * (t["hB"] - t["r"]),
+        [4 * KPv * t["bP"] ** 2, -(2 * KSv * t["bS"] ** 2 + t["Karb"]), -4 * KPt * (t["hB"] - t["r"]),
          -(2 * KSt * (t["hS"] - t["hB"]) + t["WC"])],  # bogie roll
     ])
     U = np.array([
@@ -106,6 +110,6 @@ def static_solve(vehicle: Vehicle) -> Analytic:
     coeff = d_theta_ws * X[0] + d_y_ws * X[2]
     I = t["mWs"] * t["r"] / bP_  # noqa: E741
     # θ_Ws = θ_C·(…) + (A·y_C + B·a_yB) / (4 K_Pv b_P² + 2 K_Sv b_S²): read A and B off the solution
-    roll_stiffness = 4 * KPv * t["bP"] ** 2 + 2 * KSv * t["bS"] ** 2
+    roll_stiffness = 4 * KPv * t["bP"] ** 2 + 2 * KSv * t["bS"] ** 2 + t["Karb"]
     A, B = X[0, 1] * roll_stiffness, X[0, 2] * roll_stiffness
     return Analytic(float(coeff[0]) * PER_DEG, float(coeff[1]), float(coeff[2]), I, t["P"], float(A), float(B))
