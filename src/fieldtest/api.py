@@ -147,8 +147,8 @@ class Run:
     @property
     def fits(self) -> pd.DataFrame:
         """Every fitted model's coefficients: one row per (model, coefficient), with the
-        estimate, the HAC standard error and 95 % interval, the OLS interval, and the model's
-        r², rmse, n and effective n."""
+        estimate, the HAC standard error and 95 % interval, the OLS interval, the
+        coefficient's effective n, and the model's r², rmse and n."""
         import pandas as pd
 
         rows = []
@@ -158,7 +158,8 @@ class Run:
                 rows.append({"model": model, "coefficient": name, "estimate": fit.get(name),
                              "se_hac": fit.get("se_hac", {}).get(name), "ci95_low": ci[0], "ci95_high": ci[1],
                              "ci95_ols_low": ols[0], "ci95_ols_high": ols[1], "r2": fit.get("r2"),
-                             "rmse": fit.get("rmse"), "n": fit.get("n"), "n_eff": fit.get("n_eff")})
+                             "rmse": fit.get("rmse"), "n": fit.get("n"),
+                             "n_eff": (fit.get("n_eff") or {}).get(name)})
         frame = pd.DataFrame(rows, columns=["model", "coefficient", "estimate", "se_hac", "ci95_low", "ci95_high",
                                             "ci95_ols_low", "ci95_ols_high", "r2", "rmse", "n", "n_eff"])
         return frame.set_index(["model", "coefficient"])

@@ -2,8 +2,10 @@
 
 The samples are 260 Hz records of motion below 1 Hz, so neighbouring residuals are nearly
 equal and ordinary least-squares standard errors are far too small. The intervals here are
-HAC (Newey–West, Bartlett kernel) with the lag taken from the residuals' own autocorrelation,
-and the effective sample size says how many independent samples the record is worth.
+HAC (Newey–West, Bartlett kernel), with the bandwidth from Andrews' (1991) automatic rule on
+the autocorrelation of x·residual, and t quantiles on each coefficient's own effective
+sample size ``n·(se_OLS/se_HAC)²``: how many independent samples the record is worth *for
+that coefficient*.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ class Fit:
     r2: float
     rmse: float
     n: int
-    n_eff: float
+    n_eff: dict[str, float]
+    n_eff_residual: float
     hac_maxlags: int
     residual_quantiles: tuple[float, float]
 
@@ -39,6 +42,7 @@ class Fit:
             "rmse": self.rmse,
             "n": self.n,
             "n_eff": self.n_eff,
+            "n_eff_residual": self.n_eff_residual,
             "ci95": {k: list(v) for k, v in self.ci95.items()},
             "ci95_ols": {k: list(v) for k, v in self.ci95_ols.items()},
             "se_hac": self.se,
@@ -54,18 +58,31 @@ def acf(x: np.ndarray, max_lag: int) -> np.ndarray:
     return np.asarray(sm_acf(np.asarray(x, dtype=float), nlags=max_lag, fft=True))
 
 
-def hac_lag(residuals: np.ndarray, *, max_fraction: float = 0.25) -> int:
-    """The lag after which the residuals' autocorrelation is no longer significant.
+def andrews_lag(X: np.ndarray, residuals: np.ndarray) -> int:
+    """HAC lag from Andrews' (1991) automatic bandwidth for the Bartlett kernel, AR(1) plug-in.
 
-    The first lag whose |ACF| falls below the 95 % white-noise band ``1.96/√n``, capped
-    at ``max_fraction`` of the record.
+    Each column of ``X`` times the residual is fitted an AR(1) (ρ_a, σ²_a), and
+    ``α = Σ 4ρ²σ⁴/((1−ρ)⁶(1+ρ)²) / Σ σ⁴/(1−ρ)⁴``; the bandwidth is ``1.1447·(α n)^(1/3)``,
+    rounded up. It grows with the persistence of x·u, which is what the variance of the
+    coefficients depends on; a lag read off the residuals alone ignores the regressors.
+    ρ is capped at ±0.99 (as is usual) and the lag at a quarter of the record.
     """
     n = residuals.size
-    cap = max(1, int(max_fraction * n))
-    rho = acf(residuals, cap)
-    band = 1.96 / np.sqrt(n)
-    below = np.flatnonzero(np.abs(rho[1:]) < band)
-    return int(below[0] + 1) if below.size else cap
+    num = den = 0.0
+    for column in np.asarray(X, dtype=float).T:
+        z = column * residuals
+        z = z - z.mean()
+        denom = float(np.dot(z[:-1], z[:-1]))
+        if denom == 0.0:
+            continue
+        rho = float(np.clip(np.dot(z[1:], z[:-1]) / denom, -0.99, 0.99))
+        s4 = float(np.mean((z[1:] - rho * z[:-1]) ** 2)) ** 2
+        num += 4.0 * rho**2 * s4 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
+        den += s4 / (1.0 - rho) ** 4
+    if den == 0.0:
+        return 1
+    bandwidth = 1.1447 * (num / den * n) ** (1.0 / 3.0)
+    return int(np.clip(np.ceil(bandwidth), 1, max(1, n // 4)))
 
 
 def effective_n(residuals: np.ndarray, maxlags: int) -> float:
@@ -105,21 +122,28 @@ def fit_model(spec: ModelSpec, columns: dict[str, np.ndarray], D: np.ndarray) ->
         if np.ptp(col) == 0:
             raise SignalError(f"{spec.name}: regressor {name} is constant (a dead channel?)")
     ols = sm.OLS(y, X).fit()
-    lag = hac_lag(ols.resid)
+    lag = andrews_lag(X, ols.resid)
     hac = sm.OLS(y, X).fit(cov_type="HAC", cov_kwds={"maxlags": lag, "use_correction": True})
     names = spec.names
-    ci = hac.conf_int(0.05)
+    from scipy import stats
+
+    se_hac = np.asarray(hac.bse, dtype=float)
+    # each coefficient's effective n: the sample count that would give OLS its HAC variance
+    n_eff = np.clip(y.size * (np.asarray(ols.bse) / se_hac) ** 2, 1.0, float(y.size))
+    t = stats.t.isf(0.025, np.maximum(n_eff - k, 1.0))
+    params = np.asarray(hac.params, dtype=float)
     ci_ols = ols.conf_int(0.05)
     return Fit(
         model=spec.name,
-        coefficients=dict(zip(names, map(float, hac.params), strict=True)),
-        ci95={n: (float(a), float(b)) for n, (a, b) in zip(names, ci, strict=True)},
+        coefficients=dict(zip(names, map(float, params), strict=True)),
+        ci95={n: (float(p - q * e), float(p + q * e)) for n, p, q, e in zip(names, params, t, se_hac, strict=True)},
         ci95_ols={n: (float(a), float(b)) for n, (a, b) in zip(names, ci_ols, strict=True)},
-        se=dict(zip(names, map(float, hac.bse), strict=True)),
+        se=dict(zip(names, map(float, se_hac), strict=True)),
         r2=float(ols.rsquared),
         rmse=float(np.sqrt(np.mean(ols.resid**2))),
         n=int(y.size),
-        n_eff=effective_n(ols.resid, lag),
+        n_eff=dict(zip(names, map(float, n_eff), strict=True)),
+        n_eff_residual=effective_n(ols.resid, lag),
         hac_maxlags=lag,
         residual_quantiles=(float(np.quantile(ols.resid, 0.025)), float(np.quantile(ols.resid, 0.975))),
     )

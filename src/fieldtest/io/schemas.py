@@ -63,13 +63,15 @@ class Fit(_Doc):
     r2: Number = Field(description="1; coefficient of determination on the fitted samples")
     rmse: Number = Field(description="1; root-mean-square residual of D")
     n: int = Field(description="samples fitted (after decimation to fit.fit_rate_hz)")
-    n_eff: Number = Field(description="effective number of independent samples of the residual")
-    ci95: dict[str, Interval] = Field(description="95 % intervals from HAC (Newey–West) standard errors, "
-                                                  "by coefficient; the ones to quote")
+    n_eff: dict[str, Number] = Field(description="each coefficient's effective sample size n·(se_OLS/se_HAC)²: "
+                                                 "the independent samples its HAC variance is worth")
+    n_eff_residual: Number = Field(description="effective number of independent samples of the residual")
+    ci95: dict[str, Interval] = Field(description="95 % intervals from HAC (Newey–West) standard errors and t "
+                                                  "quantiles on each coefficient's n_eff; the ones to quote")
     ci95_ols: dict[str, Interval] = Field(description="95 % intervals that assume independent residuals (too narrow "
                                                       "for autocorrelated series; for comparison)")
     se_hac: dict[str, Number] = Field(description="HAC standard error of each coefficient, in its unit")
-    hac_maxlags: int = Field(description="lags of the HAC estimate")
+    hac_maxlags: int = Field(description="lags of the HAC estimate (Andrews 1991 automatic bandwidth)")
     residual_q025_q975: Interval = Field(description="1; 2.5 % and 97.5 % quantiles of the residual D − D_i")
 
 

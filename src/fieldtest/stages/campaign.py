@@ -28,7 +28,7 @@ def _row(results: dict) -> dict:
         "sync": results.get("sync"),
         "dominant_hz": {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()},
         "fits": {name: {k: v for k, v in fit.items() if k in (*MODELS[name].names, "ci95", "se_hac", "r2", "rmse",
-                                                              "n", "n_eff")}
+                                                              "n", "n_eff", "n_eff_residual")}
                  for name, fit in fits.items()},
         "D_max": (results.get("safety") or {}).get("D_max"),
         "exceedances": len((results.get("safety") or {}).get("exceedances", [])),

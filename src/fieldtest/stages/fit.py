@@ -18,7 +18,7 @@ from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
-NAME, VERSION = "fit", 1
+NAME, VERSION = "fit", 2
 PREDICTED = "predicted.parquet"
 
 #: Why fieldtest decimates before fitting, stated where the number is made.
