@@ -274,3 +274,15 @@ def test_the_anti_roll_bar_enters_the_analytic_coefficients():
         a, b = closed_form(v), static_solve(v)
         for key in ("C_per_deg", "E_per_m", "H_per_ms2"):
             assert getattr(a, key) == pytest.approx(getattr(b, key), rel=1e-10)
+
+
+@pytest.mark.parametrize("run", PULSED)
+def test_a_pulse_synced_run_reports_what_xcorr_sync_would_do(sim_campaign, run):
+    res = sim_campaign[2][run]
+    effect = res["sync_effect"]
+    assert effect["lag_s"] == res["sync"]["physical_lag_s"]
+    assert effect["lag_s"] < 0  # the suspension makes D lead the posture
+    assert abs(effect["C_change"]) > 1e-3 and abs(effect["E_change"]) > 1e-3  # a real refit, not a copy
+    assert effect["C_change"] == pytest.approx(effect["C_per_deg_xcorr"] / res["fits"]["D3"]["C_per_deg"] - 1)
+    assert any("would change by" in n for n in res["notes"])
+    assert not any("about 0.1 s" in w for w in res["warnings"])

@@ -12,7 +12,7 @@ SCHEMA = "fieldtest.results/1"
 #: Keys of results.json that stages fill, in the order the contract lists them.
 STAGE_KEYS = ("sync", "spectra", "fits", "analytic", "peaks", "safety")
 #: Keys only some pipelines fill (``fieldtest predict``); absent unless a stage wrote them.
-OPTIONAL_KEYS = ("prediction",)
+OPTIONAL_KEYS = ("prediction", "sync_effect")
 _EMPTY: dict[str, Any] = {"sync": None, "spectra": {}, "fits": {}, "analytic": None, "peaks": [], "safety": None}
 
 _LIBRARIES = ("numpy", "scipy", "polars", "pyarrow", "statsmodels", "pint", "pydantic", "nptdms", "asammdf")

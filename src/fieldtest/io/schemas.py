@@ -75,6 +75,18 @@ class Fit(_Doc):
     residual_q025_q975: Interval = Field(description="1; 2.5 % and 97.5 % quantiles of the residual D − D_i")
 
 
+class SyncEffect(_Doc):
+    """On a pulse-synced run: what cross-correlation sync would have done to D3."""
+
+    lag_s: Number = Field(description="s; the measured lag of D behind the posture (negative: D leads)")
+    C_per_deg_xcorr: Number = Field(description="1/deg; C refitted with the posture moved by that lag")
+    E_per_m_xcorr: Number = Field(description="1/m; E refitted likewise")
+    r2: Number = Field(description="1; D3's r² on the pulse-synced clocks")
+    r2_xcorr: Number = Field(description="1; its r² with the posture moved by the lag")
+    C_change: Number = Field(description="1; C_per_deg_xcorr / C_per_deg − 1")
+    E_change: Number = Field(description="1; E_per_m_xcorr / E_per_m − 1")
+
+
 class Analytic(_Doc):
     C_per_deg: Number = Field(description="1/deg; C from the vehicle's parameters (Eq. 17)")
     E_per_m: Number = Field(description="1/m; E from the bogie's equilibrium")
@@ -163,6 +175,8 @@ class Results(_Doc):
     peaks: list[Peak] = Field(description="the largest maxima of |D| (fit.n_peaks), with each model's CerrD")
     safety: Safety | None = Field(description="maxima and exceedances of the safety indices; null before fit ran")
     prediction: Prediction | None = Field(None, description="fieldtest predict only")
+    sync_effect: SyncEffect | None = Field(None, description="pulse-synced runs only: the effect cross-correlation "
+                                                             "sync would have had on C and E")
     provenance: Provenance = Field(description="what produced these numbers")
 
 

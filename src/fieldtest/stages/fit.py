@@ -18,7 +18,7 @@ from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
-NAME, VERSION = "fit", 2
+NAME, VERSION = "fit", 3
 PREDICTED = "predicted.parquet"
 
 #: Why fieldtest decimates before fitting, stated where the number is made.
@@ -49,6 +49,27 @@ def fit_all(cols: dict[str, np.ndarray], valid: np.ndarray, *, step: int) -> tup
     return fits, warnings
 
 
+def sync_effect(cols: dict[str, np.ndarray], valid: np.ndarray, t: np.ndarray, *, lag_s: float, step: int,
+                reference) -> dict | None:
+    """What cross-correlation sync would have done to D3 on a pulse-synced run.
+
+    Cross-correlation moves the posture so that it lines up with D, absorbing the measured
+    lag of D behind the posture (``lag_s``, negative when D leads). D3 is refitted with roll
+    and lateral moved by that lag, and the relative change of C and E is returned.
+    """
+    shifted = dict(cols)
+    for name in MODELS["D3"].regressors:
+        # D(t) follows the posture at t − lag: that is the posture cross-correlation lines up with D(t)
+        shifted[name] = np.interp(t - lag_s, t, cols[name], left=np.nan, right=np.nan)
+    fits, _ = fit_all({k: shifted[k] for k in ("D", *MODELS["D3"].regressors)}, valid, step=step)
+    if "D3" not in fits:
+        return None
+    ref, new = reference.coefficients, fits["D3"].coefficients
+    return {"lag_s": lag_s, "C_per_deg_xcorr": new["C_per_deg"], "E_per_m_xcorr": new["E_per_m"],
+            "r2": reference.r2, "r2_xcorr": fits["D3"].r2,
+            "C_change": new["C_per_deg"] / ref["C_per_deg"] - 1.0, "E_change": new["E_per_m"] / ref["E_per_m"] - 1.0}
+
+
 def run(ctx: RunContext, params: FitParams) -> StageOutput:
     cols, meta = read_table(ctx.store.path("filter", FILTERED))
     names = read_table_meta(ctx.store.path("sync", ALIGNED)).get("units", {})
@@ -60,15 +81,27 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
     step = max(1, int(round(fs / params.fit_rate_hz)))
     out = StageOutput()
     sync = read_table_meta(ctx.store.path("sync", ALIGNED)).get("sync", {})
-    if sync.get("method") != "pulse":
+    if sync.get("method") == "xcorr":
         out.warnings.append(
-            f"clocks were aligned by {sync.get('method', '?')}, not by a pulse: the coefficients absorb the lead of D "
-            "over the posture (about 0.1 s), which biases C and E when roll and lateral move together; record a "
-            "shared sync pulse on calibration runs")
+            f"clocks were aligned by cross-correlation (offset {sync.get('offset_s', float('nan')):.3f} s), not by a "
+            "pulse: any lead of D over the posture is absorbed into that offset, so C and E describe D against the "
+            "posture moved by it; how much that changes them depends on the vehicle, and only a run with a shared "
+            "sync pulse measures it (see its sync_effect)")
+    elif sync.get("method") == "start":
+        out.warnings.append("clocks were aligned by the start stamps alone (good to a second or two): C and E are "
+                            "fitted to posture that may be shifted against D by that much")
     fits, warnings = fit_all(cols, valid, step=step)
     out.warnings.extend(warnings)
     if "D3" not in fits:
         raise StageError("D3 could not be fitted: " + "; ".join(warnings))
+    lag = sync.get("physical_lag_s")
+    if sync.get("method") == "pulse" and lag is not None and np.isfinite(lag):
+        effect = sync_effect(cols, valid, t, lag_s=float(lag), step=step, reference=fits["D3"])
+        if effect is not None:
+            out.results["sync_effect"] = effect
+            out.notes.append(
+                f"D leads the posture by {-lag:.3f} s (measured with the pulse); aligned by cross-correlation "
+                f"instead, this run's C would change by {effect['C_change']:+.1%} and E by {effect['E_change']:+.1%}")
 
     predicted = {name: MODELS[name].predict(cols, f.coefficients) for name, f in fits.items()}
     peaks = []
