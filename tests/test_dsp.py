@@ -145,3 +145,57 @@ def test_welch_psd_integrates_to_the_variance():
     x = np.random.default_rng(5).standard_normal(int(600 * fs))
     psd = welch_psd(x, sfreq_hz=fs)
     assert np.trapezoid(psd.amplitude, psd.freq_hz) == pytest.approx(1.0, rel=0.05)
+
+
+def _resonance(f0: float, zeta: float, rng, *, fs: float = 260.0, duration_s: float = 180.0, red: float = 0.0):
+    """A mode of natural frequency f0 and damping ζ driven by white noise; optionally low-frequency wind on top."""
+    from scipy import signal
+
+    n = int(duration_s * fs)
+    w0 = 2 * np.pi * f0
+    b, a = signal.bilinear([w0**2], [1, 2 * zeta * w0, w0**2], fs)
+    x = signal.lfilter(b, a, rng.standard_normal(n + 20_000))[20_000:]
+    if red:
+        bl, al = signal.butter(1, 0.15, fs=fs)
+        x = x / x.std() + red * 30 * signal.lfilter(bl, al, rng.standard_normal(n + 20_000))[20_000:]
+    return x
+
+
+@pytest.mark.parametrize(("zeta", "red"), [(0.1, 0.0), (0.1, 1.0)])
+def test_spectral_peak_finds_a_mode_and_its_uncertainty_covers(zeta, red):
+    """180 s records of a 0.48 Hz mode: within 0.03 Hz in most runs, and the stated uncertainty covers the error."""
+    from fieldtest.core.spectral_peak import spectral_peak
+
+    rng = np.random.default_rng(11)
+    f_peak = 0.48 * np.sqrt(1 - 2 * zeta**2)  # where a driven mode's displacement spectrum peaks
+    errors, covered = [], 0
+    for _ in range(40):
+        peak = spectral_peak(_resonance(0.48, zeta, rng, red=red), sfreq_hz=260.0)
+        errors.append(abs(peak.freq_hz - f_peak))
+        covered += errors[-1] <= peak.uncertainty_hz
+        assert not peak.at_band_edge
+    assert np.mean(np.array(errors) <= 0.03) >= 0.85
+    assert covered / 40 >= 0.9
+
+
+def test_spectral_peak_flags_a_spectrum_rising_to_the_band_edge():
+    from scipy import signal
+
+    from fieldtest.core.spectral_peak import spectral_peak
+
+    rng = np.random.default_rng(2)
+    b, a = signal.butter(1, 0.05, fs=260.0)
+    wind = signal.lfilter(b, a, rng.standard_normal(260 * 180))  # red noise: power rises toward 0 Hz
+    small_mode = 0.02 * _resonance(1.3, 0.1, rng) / _resonance(1.3, 0.1, rng).std()
+    peak = spectral_peak(wind * 50 + small_mode, sfreq_hz=260.0)
+    assert peak is None or peak.at_band_edge or not peak.clear
+
+
+def test_spectral_peak_of_a_sine_lands_within_half_a_bin():
+    from fieldtest.core.spectral_peak import spectral_peak
+
+    t = np.arange(int(120 * 260)) / 260
+    x = np.sin(2 * np.pi * 0.737 * t) + 0.1 * np.random.default_rng(0).standard_normal(t.size)
+    peak = spectral_peak(x, sfreq_hz=260.0)
+    assert abs(peak.freq_hz - 0.737) <= peak.resolution_hz / 2 <= peak.uncertainty_hz
+    assert peak.clear and peak.half_power_width_hz < 3 * peak.resolution_hz

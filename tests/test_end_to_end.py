@@ -45,11 +45,9 @@ def test_dominant_frequencies_match_the_truth(campaign, run):
     _, truth, results = campaign
     for key in ("roll", "lateral", "D"):
         got, want = results[run]["spectra"][key], truth[run]["spectra"][key]
-        # a wind-driven spectrum can have peaks within a few per cent of each other; then noise
-        # decides which comes out on top, and the one reported must be one of them
-        rivals = [{"freq_hz": want["dominant_hz"], "amplitude": want["amplitude"]}, *want["next_peaks"]]
-        candidates = [p["freq_hz"] for p in rivals if p["amplitude"] >= 0.9 * want["amplitude"]]
-        assert min(abs(got["dominant_hz"] - f) for f in candidates) <= got["resolution_hz"], (key, got, want)
+        # the same estimator on the clean simulated signal: gaps, spikes, sync and resampling
+        # must not move the peak by more than the uncertainty the pipeline states
+        assert abs(got["dominant_hz"] - want["dominant_hz"]) <= got["uncertainty_hz"], (key, got, want)
 
 
 def test_spikes_are_counted_and_gaps_are_invalid(campaign):

@@ -47,4 +47,4 @@ def test_gap_samples_never_reach_a_later_stage(tmp_path):
     assert np.all(np.isnan(filtered["D"][~ok]))
 
     results = json.loads((out / "GAP" / "results.json").read_text())
-    assert abs(results["spectra"]["D"]["dominant_hz"] - 0.59) < results["spectra"]["D"]["resolution_hz"]
+    assert abs(results["spectra"]["D"]["dominant_hz"] - 0.59) <= results["spectra"]["D"]["uncertainty_hz"]

@@ -15,6 +15,7 @@ from scipy import interpolate
 from scipy import signal as sp_signal
 
 from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass
+from fieldtest.core.spectral_peak import segment_length_s, spectral_peak
 from fieldtest.core.models import MODELS, least_squares
 from fieldtest.core.peaks import cerr, largest_peaks
 from fieldtest.core.sync import explained_lag, physical_lag
@@ -148,8 +149,12 @@ def _truth(scn: Scenario, hv: HalfVehicle, t: np.ndarray, clean: dict[str, np.nd
     spectra = {}
     for key, series in (("roll", clean["roll_deg"]), ("lateral", clean["lateral_m"]), ("D", clean["D"]),
                         ("ay_bogie", clean["ay_bogie_mps2"]), ("ay_wheelset", clean["ay_wheelset_mps2"])):
-        dom = dominant_frequency(amplitude_spectrum(series[span], sfreq_hz=fs), n_next=9)
-        spectra[key] = dom.to_dict() if dom else None
+        # the estimator the pipeline uses, on the clean signal: the answer the pipeline should give
+        peak = spectral_peak(series[span], sfreq_hz=fs, segment_s=segment_length_s(span.sum() / fs), n_next=9)
+        spectra[key] = None if peak is None else {
+            "dominant_hz": peak.freq_hz, "uncertainty_hz": peak.uncertainty_hz,
+            "half_power_width_hz": peak.half_power_width_hz,
+            "amplitude_hz_peak": dominant_frequency(amplitude_spectrum(series[span], sfreq_hz=fs)).to_dict()}
     # the lead of the wheel forces over the posture, which signal-based sync absorbs
     lag = {k: physical_lag(t, D, filt[k], sfreq_hz=fs) for k in ("roll_deg", "lateral_m")}
     # what cross-correlation sync absorbs: where roll and lateral together explain D best

@@ -43,7 +43,9 @@ class FilterParams(_Section):
 class SpectrumParams(_Section):
     band_hz: tuple[float, float] = Field((0.2, 5.0), description="search band of the dominant frequency")
     n_next: int = Field(3, ge=0, description="further peaks reported")
-    welch_segment_s: float = Field(60.0, gt=0)
+    welch_segment_s: float = Field(60.0, gt=0, description="segments of the stored Welch PSDs")
+    peak_segment_s: float = Field(20.0, gt=0, description="segments of the Welch average the dominant frequency "
+                                                          "is read from (bins of 1/peak_segment_s)")
     store_fmax_hz: float = Field(30.0, gt=0, description="amplitude spectra are stored up to this frequency")
 
 

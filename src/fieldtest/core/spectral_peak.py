@@ -1,0 +1,152 @@
+"""The dominant frequency of a record, with its uncertainty, from a smoothed spectrum.
+
+A single periodogram's highest bin is a poor estimate of a mode's frequency: each bin of a
+random process's periodogram scatters by 100 % whatever the record length, so the highest
+bin wanders over the resonance (and onto a band edge where low-frequency wind content
+rises), and its "resolution" 1/T overstates the accuracy. Here the spectrum is a Welch
+average of Hann segments (50 % overlap), the peak is the highest interior local maximum in
+the band, refined by a parabola through the log spectrum, and its uncertainty comes from
+the delete-one-segment jackknife of the peak frequency (Thomson and Chave 1991), with a t
+quantile. The half-power width says how sharp the resonance is. A peak at the band's edge,
+or one that rises less than a factor of two above the band's median, is flagged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy import fft as sp_fft
+from scipy import signal as sp_signal
+from scipy import stats
+
+from fieldtest.errors import SignalError
+
+
+@dataclass(frozen=True)
+class SpectralPeak:
+    """The dominant frequency of a record and how far to trust it."""
+
+    freq_hz: float
+    uncertainty_hz: float  # 95 % half-width: jackknife over segments, t quantile, at least half a bin
+    half_power_width_hz: float | None  # None when the spectrum does not fall to half power inside the band
+    density: float  # PSD at the peak, unit²/Hz
+    resolution_hz: float  # the Welch segments' bin width
+    n_segments: int
+    at_band_edge: bool  # the band's highest value is at its edge: the peak may lie outside the band
+    clear: bool  # a local maximum at least twice the band's median, with both half-power points in the band
+    next_peaks: list[tuple[float, float]] = field(default_factory=list)  # (Hz, PSD) of the next maxima
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["next_peaks"] = [{"freq_hz": f, "density": d} for f, d in self.next_peaks]
+        return out
+
+
+def segment_length_s(duration_s: float, preferred_s: float = 20.0) -> float:
+    """The Welch segment for a record: ``preferred_s``, but short enough for seven half-overlapping segments."""
+    return min(preferred_s, duration_s / 4)
+
+
+def segment_psds(x: np.ndarray, *, sfreq_hz: float, segment_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies and the PSD of each Hann segment (50 % overlap, linear trend removed), K × F."""
+    x = np.asarray(x, dtype=float)
+    nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
+    nfft = sp_fft.next_fast_len(nperseg, real=True)
+    f, _, S = sp_signal.spectrogram(x, fs=sfreq_hz, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
+                                    nfft=nfft, detrend="linear", scaling="density", mode="psd")
+    return f, S.T
+
+
+def _interior_maxima(p: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """Indices of local maxima of ``p`` strictly inside [lo, hi]."""
+    k = np.arange(max(lo, 1), min(hi, p.size - 2) + 1)
+    return k[(p[k] > p[k - 1]) & (p[k] >= p[k + 1])]
+
+
+def _refine(f: np.ndarray, p: np.ndarray, k: int) -> float:
+    a, b, c = np.log(np.maximum(p[k - 1: k + 2], np.finfo(float).tiny))
+    denom = a - 2 * b + c
+    delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
+    return float(f[k] + np.clip(delta, -0.5, 0.5) * (f[1] - f[0]))
+
+
+def _half_power(f: np.ndarray, p: np.ndarray, k: int, lo: int, hi: int) -> float | None:
+    half = p[k] / 2.0
+    left = k
+    while left > lo and p[left] > half:
+        left -= 1
+    right = k
+    while right < hi and p[right] > half:
+        right += 1
+    if p[left] > half or p[right] > half:
+        return None  # the spectrum stays above half power up to the band's edge
+    f_left = np.interp(half, [p[left], p[left + 1]], [f[left], f[left + 1]])
+    f_right = np.interp(half, [p[right], p[right - 1]], [f[right], f[right - 1]])
+    return float(f_right - f_left)
+
+
+def spectral_peak(x: np.ndarray, *, sfreq_hz: float, band_hz: tuple[float, float] = (0.2, 5.0),
+                  segment_s: float = 20.0, n_next: int = 3) -> SpectralPeak | None:
+    """The dominant frequency of ``x`` in ``band_hz``, from a Welch average, with a jackknife uncertainty.
+
+    Parameters
+    ----------
+    x
+        A uniformly sampled record (gaps bridged), in any unit.
+    sfreq_hz
+        Its sampling rate.
+    band_hz
+        The band searched.
+    segment_s
+        Welch segment length: the bin width is 1/segment_s; shorter segments average more.
+    n_next
+        Further local maxima reported, highest first.
+
+    Returns
+    -------
+    None when the band holds no interior local maximum (a flat channel, or a spectrum that
+    only falls across the band).
+
+    Raises
+    ------
+    SignalError
+        A reversed band, or a record shorter than two segments.
+    """
+    lo_hz, hi_hz = band_hz
+    if not (0 <= lo_hz < hi_hz):
+        raise SignalError(f"band_hz ({lo_hz:g}, {hi_hz:g}) must satisfy 0 <= low < high")
+    f, S = segment_psds(x, sfreq_hz=sfreq_hz, segment_s=segment_s)
+    K = S.shape[0]
+    if K < 2:
+        raise SignalError(f"the record ({np.asarray(x).size / sfreq_hz:.1f} s) holds fewer than two segments of "
+                          f"{segment_s:g} s; shorten spectrum.peak_segment_s")
+    p = S.mean(axis=0)
+    lo, hi = int(np.searchsorted(f, lo_hz, side="left")), int(np.searchsorted(f, hi_hz, side="right")) - 1
+    maxima = _interior_maxima(p, lo, hi)
+    if maxima.size == 0 or not np.any(p[maxima] > 0):
+        return None
+    order = maxima[np.argsort(-p[maxima], kind="stable")]
+    k = int(order[0])
+    band = p[lo: hi + 1]
+    at_edge = bool(np.argmax(band) in (0, band.size - 1) and band.max() > p[k])
+    width = _half_power(f, p, k, lo, hi)
+    clear = bool(width is not None and p[k] >= 2.0 * np.median(band) and not at_edge)
+    freq = _refine(f, p, k)
+    # delete-one-segment jackknife of the peak frequency, each time searched near the full peak
+    df = float(f[1] - f[0])
+    reach = max(2, int(np.ceil((width or 4 * df) / df)))
+    pseudo = []
+    for i in range(K):
+        p_i = (p * K - S[i]) / (K - 1)
+        near = _interior_maxima(p_i, max(lo, k - reach), min(hi, k + reach))
+        j = int(near[np.argmax(p_i[near])]) if near.size else k
+        pseudo.append(_refine(f, p_i, j))
+    pseudo = np.asarray(pseudo)
+    se = float(np.sqrt((K - 1) / K * np.sum((pseudo - pseudo.mean()) ** 2)))
+    # the jackknife of overlapping segments runs short on broad peaks; a resonance of half-power
+    # width w, seen through K averaged periodograms, cannot be located better than about w/(2√K)
+    floor = 1.959963984540054 * (width or 0.0) / (2.0 * np.sqrt(K))
+    uncertainty = max(float(stats.t.isf(0.025, K - 1)) * se, floor, df / 2)
+    nxt = [(_refine(f, p, int(j)), float(p[j])) for j in order[1: n_next + 1]]
+    return SpectralPeak(freq, uncertainty, width, float(p[k]), df, K, at_edge, clear, nxt)
