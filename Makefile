@@ -6,7 +6,7 @@ RAW    ?= data/raw/sample
 OUT    ?= reports/sample
 CONFIG ?= configs/campaigns/sample.toml
 
-.PHONY: run test bench bench-runner bench-memory sample clean
+.PHONY: run test bench bench-runner bench-memory bench-coverage sample clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,10 @@ bench-runner: $(VENV)/.installed-test
 ## make bench-memory: peak memory of ingest on one- and eight-hour CSV logs
 bench-memory: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_memory.py
+
+## make bench-coverage: coverage of the C/E, pooled and prediction intervals on simulated runs
+bench-coverage: $(VENV)/.installed-test
+	$(BIN)/python bench/bench_coverage.py --trials 100
 
 ## make sample: regenerate the bundled sample campaign (deterministic)
 sample: $(VENV)/.installed-run

@@ -59,7 +59,7 @@ def test_a_run_without_a_vehicle_gets_one_note_and_no_analytic(tmp_path):
     assert res["analytic"] is None
     assert [n for n in res["notes"] if "vehicle" in n] == [
         "run.toml names no vehicle: the comparison with analytic coefficients is skipped"]
-    assert not any("vehicle" in w for w in res["warnings"])
+    assert not any("names no vehicle" in w or "resolved" in w for w in res["warnings"])
 
 
 def test_campaign_config_is_the_campaign_folders_fieldtest_toml_never_a_name(tmp_path):

@@ -209,6 +209,10 @@ def test_predict_flags_the_same_exceedances_as_the_wheelset(sim_campaign, tmp_pa
                                       "--out", str(tmp_path / "pred"), "--limit", str(level)])
     assert result.exit_code == 0, result.output
     pred = json.loads((tmp_path / "pred" / "PULSE" / "results.json").read_text())["prediction"]
+    assert pred["band"].startswith("level-dependent") and pred["lag_s"] > 0  # D̂ lags D
+    assert pred["exceedances"] and all(0.0 <= e["p_exceed"] <= 1.0 for e in pred["exceedances"])
+    coefficients = json.loads((out / "coefficients.json").read_text())
+    assert coefficients["coverage_at_peaks"]["peaks"] >= 3 and coefficients["prediction_band"]["q975"]
     sync = results["PULSE"]["sync"]
     to_w = lambda t: sync["offset_s"] + (1 + sync["drift_ppm"] * 1e-6) * t  # noqa: E731
     flagged = [(to_w(e["start_s"]), to_w(e["end_s"]), abs(e["max"])) for e in pred["exceedances"]]

@@ -45,10 +45,20 @@ class SpectralPeak(_Doc):
 
 
 class Spectrum(_Doc):
-    dominant_hz: Number = Field(description="Hz; the highest peak of the amplitude spectrum inside band_hz")
-    amplitude: Number = Field(description="its single-sided amplitude, in the signal's unit (deg, m, 1, m/s²)")
-    resolution_hz: Number = Field(description="Hz; the spectrum's bin width (1 / record length)")
+    dominant_hz: Number = Field(description="Hz; the highest interior peak of a Welch-averaged PSD inside band_hz, "
+                                            "refined between bins")
+    uncertainty_hz: Number = Field(description="Hz; 95 % half-width of dominant_hz (jackknife over the segments, "
+                                               "t quantile; at least w/(2√n_segments)·1.96 and half a bin)")
+    half_power_width_hz: Number = Field(description="Hz; width of the peak at half its power; null when the "
+                                                    "spectrum does not fall to half power inside the band")
+    amplitude: Number = Field(description="the single-sided amplitude spectrum's peak there, in the signal's unit "
+                                          "(deg, m, 1, m/s²)")
+    resolution_hz: Number = Field(description="Hz; the Welch segments' bin width")
     band_hz: Interval = Field(description="Hz; the band searched")
+    at_band_edge: bool = Field(description="the band's highest value is at its edge: the true peak may lie outside")
+    clear_peak: bool = Field(description="the peak is at least twice the band's median and falls to half power "
+                                         "on both sides inside the band")
+    n_segments: int = Field(description="Welch segments averaged")
     next_peaks: list[SpectralPeak] = Field(description="the next highest peaks in the band, highest first")
 
 
@@ -114,6 +124,8 @@ class Exceedance(_Doc):
     end_s: Number = Field(description="s; last sample above the limit")
     max: Number = Field(description="1; the extreme inside, with its sign")
     position_m: Number = Field(None, description="m along the line at the extreme, when the run logs position")
+    p_exceed: Number = Field(None, description="prediction only: the probability that D itself exceeds the limit at "
+                                               "the stretch's extreme, from the calibration residuals at that level")
 
 
 class Limits(_Doc):
@@ -142,6 +154,10 @@ class Prediction(_Doc):
     coefficients: dict[str, float] = Field(description="the coefficients applied, by name with unit")
     prediction_interval: PredictionInterval = Field(description="the band added to D̂")
     clock: Literal["posture"] = Field(description="times are seconds on the posture clock")
+    band: str = Field(description="how the band around D̂ was made: level-dependent, or constant (older "
+                                  "coefficients.json)")
+    lag_s: Number = Field(description="s; how far D̂ lags D (the posture follows the wheel forces), from the "
+                                      "calibration's pulse-synced runs; null when none had a pulse")
     D_hat_max: Number = Field(description="1; largest |D̂|")
     warning_level: float = Field(description="1")
     limit: float = Field(description="1")
@@ -188,6 +204,19 @@ class Agreement(_Doc):
     tau2: Number = Field(description="between-run variance of the coefficient, in its unit squared")
 
 
+class PredictionBand(_Doc):
+    abs_D_hat_edges: list[Number] = Field(description="1; bin edges of |D̂| (the last is +infinity in use; JSON null)")
+    q025: list[float] = Field(description="1; 2.5 % quantile of D − D̂ in each bin")
+    q975: list[float] = Field(description="1; 97.5 % quantile of D − D̂ in each bin")
+    residuals: list[list[float]] = Field(description="1; up to 400 residuals of each bin, for exceedance "
+                                                     "probabilities")
+
+
+class PeakCoverage(_Doc):
+    share: Number = Field(description="1; share of the peaks where D lies inside the band")
+    peaks: int = Field(description="peaks checked (the largest three of each calibration run)")
+
+
 class CoefficientProvenance(_Doc):
     fieldtest_version: str = Field(description="the fieldtest that wrote the file")
     generated: str = Field(description="UTC time the file was written (ISO 8601)")
@@ -205,6 +234,11 @@ class Coefficients(_Doc):
     prediction_interval: PredictionInterval = Field(
         description="2.5 % and 97.5 % quantiles of the residuals the pooled D3 leaves on the calibration runs")
     residual_sd: float = Field(description="1; their standard deviation")
+    se: dict[str, float] = Field(description="standard errors of the pooled coefficients (HKSJ)")
+    prediction_band: PredictionBand = Field(description="the level-dependent band fieldtest predict uses")
+    coverage_at_peaks: PeakCoverage = Field(description="the band's coverage of D at the calibration runs' "
+                                                        "largest peaks (in sample)")
+    lag_s: Number = Field(description="s; how far D̂ lags D, from the pulse-synced calibration runs")
     runs_agree: bool | None = Field(description="whether the runs' slopes (C, E) agree within their intervals "
                                                 "(Cochran's Q, p ≥ 0.05); null with one run")
     agreement: dict[str, Agreement] = Field(description="coefficient → how well the runs agree on it")

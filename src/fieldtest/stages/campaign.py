@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest import __version__
+from fieldtest.core.band import calibrate, coefficient_sd, peak_mask
 from fieldtest.core.models import MODELS
+from fieldtest.core.peaks import largest_peaks
 from fieldtest.core.pooling import pool
 from fieldtest.io.store import read_table, write_json
 from fieldtest.stages.filter import FILTERED
@@ -88,21 +90,43 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
 
 
 def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict:
-    """coefficients.json: what `fieldtest predict` needs, and where it came from."""
+    """coefficients.json: what `fieldtest predict` needs, and where it came from.
+
+    The prediction band is calibrated on every calibration run's valid samples
+    (:mod:`fieldtest.core.band`); its coverage at each run's largest peaks of |D| is
+    reported, in sample, as the calibration's own check.
+    """
     spec = MODELS["D3"]
     coef = {k: d3[k]["estimate"] for k in spec.names}
-    residuals = []
+    se = {k: d3[k]["se"] for k in spec.names}
+    d_hats, residuals, marks, at_peaks = [], [], [], []
     for r in runs:
-        cols, _ = read_table(out / r["run_id"] / "filter" / FILTERED, columns=["valid", "D", *spec.regressors])
+        cols, meta = read_table(out / r["run_id"] / "filter" / FILTERED, columns=["valid", "D", *spec.regressors])
         ok = cols["valid"].astype(bool) & np.isfinite(cols["D"])
-        residuals.append(cols["D"][ok] - spec.predict({k: cols[k][ok] for k in spec.regressors}, coef))
+        d_hat = spec.predict(cols, coef)
+        d_hats.append(d_hat[ok])
+        residuals.append(cols["D"][ok] - d_hat[ok])
+        marks.append(peak_mask(cols["D"], sfreq_hz=meta["grid_rate_hz"], valid=ok)[ok])
+        at_peaks.append((cols, d_hat, ok, meta["grid_rate_hz"]))
     res = np.concatenate(residuals)
+    band = calibrate(np.concatenate(d_hats), res, at_peaks=np.concatenate(marks))
+    covered = []
+    for cols, d_hat, ok, fs in at_peaks:
+        peaks = largest_peaks(cols["D"], sfreq_hz=fs, valid=ok)
+        sd = coefficient_sd({c: cols[x] for c, x in zip(spec.coefficients, spec.regressors, strict=True)}, se)
+        lo, hi = band.limits(d_hat, sd)
+        covered += [bool(lo[i] <= cols["D"][i] <= hi[i]) for i in peaks]
+    lags = [r["sync"]["physical_lag_s"] for r in runs if (r.get("sync") or {}).get("physical_lag_s") is not None]
     return {
         "schema": COEFFICIENTS_SCHEMA,
         "model": "D3",
         **coef,
         "ci95": {k: d3[k]["ci95"] for k in spec.names},
+        "se": se,
         "prediction_interval": {"q025": float(np.quantile(res, 0.025)), "q975": float(np.quantile(res, 0.975))},
+        "prediction_band": band.to_dict(),
+        "coverage_at_peaks": {"share": float(np.mean(covered)) if covered else None, "peaks": len(covered)},
+        "lag_s": float(-np.mean(lags)) if lags else None,
         "residual_sd": float(np.std(res)),
         "runs_agree": agree,
         "agreement": {k: {key: d3[k][key] for key in ("agree", "p_homogeneity", "i2", "tau2")} for k in spec.names},

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fieldtest.core import indices
+from fieldtest.core.band import Band, coefficient_sd
 from fieldtest.core.clean import bridge_limit_s, resample, uniform_grid
 from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.models import MODELS
@@ -17,7 +18,7 @@ from fieldtest.stages.campaign import COEFFICIENTS_SCHEMA
 from fieldtest.stages.params import PredictParams
 from fieldtest.stages.sync import despike
 
-NAME, VERSION = "predict", 2
+NAME, VERSION = "predict", 3
 PREDICTED = "predicted.parquet"
 
 
@@ -64,9 +65,22 @@ def run(ctx: RunContext, params: PredictParams) -> StageOutput:
         valid = valid & ok
     D_hat = np.where(valid, spec.predict(filt, coef), np.nan)
     pi = doc["prediction_interval"]
-    lo, hi = D_hat + pi["q025"], D_hat + pi["q975"]
+    band = Band.from_dict(doc["prediction_band"]) if "prediction_band" in doc else None
+    if band is not None:  # a spread that depends on |D̂|, with the coefficients' own uncertainty
+        sd = coefficient_sd({c: filt[x] for c, x in zip(spec.coefficients, spec.regressors, strict=True)},
+                            doc.get("se", {}))
+        lo, hi = band.limits(D_hat, sd)
+    else:  # a coefficients.json from before the level-dependent band
+        lo, hi = D_hat + pi["q025"], D_hat + pi["q975"]
     warn = exceedances("D_hat", grid, D_hat, limit=params.warning_level, valid=valid)
     over = exceedances("D_hat", grid, D_hat, limit=params.limit, valid=valid)
+
+    def event(e, limit: float) -> dict:
+        out = e.to_dict()
+        if band is not None:
+            out["p_exceed"] = band.p_exceed(e.max, limit)  # P(|D| > limit) at the stretch's extreme
+        return out
+
     out = StageOutput()
     if why := disagreement(doc):
         out.warnings.append(why)
@@ -90,8 +104,10 @@ def run(ctx: RunContext, params: PredictParams) -> StageOutput:
         "D_hat_max": float(finite.max()) if finite.size else None,
         "warning_level": params.warning_level,
         "limit": params.limit,
-        "warnings": [e.to_dict() for e in warn],
-        "exceedances": [e.to_dict() for e in over],
+        "band": "level-dependent (bins of |D̂|) with coefficient uncertainty" if band is not None else "constant",
+        "lag_s": doc.get("lag_s"),
+        "warnings": [event(e, params.warning_level) for e in warn],
+        "exceedances": [event(e, params.limit) for e in over],
         "valid_fraction": float(valid.mean()),
     }
     return out
