@@ -9,7 +9,8 @@ binomial (Wilson) interval, so a reader can tell a real shortfall from chance.
    narrow-band (a 1.3 Hz resonance), low-passed at 2 Hz and decimated to 26 Hz as the fit
    stage does.
 2. **Pooled intervals** (fieldtest.core.pooling.pool) of campaigns of five such runs whose
-   true C and E differ from run to run (between-run sd 8 % of C and E).
+   true C and E differ from run to run (between-run sd 8 % of C and E); three times as many
+   campaigns as trials, since its target lies closest to the nominal 95 %.
 3. **The prediction band at the peaks** (fieldtest.core.band): a five-run calibration, in
    which D leads the posture by 0.15 s, calibrates the band; on held-out posture-only runs of
    the same population, the share of the three largest peaks of the true D that lie inside it.
@@ -165,7 +166,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2026)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    rows = (coefficient_coverage(rng, args.trials) + pooled_coverage(rng, args.trials)
+    # pooling's share is the one whose target sits closest to nominal: three times the campaigns
+    rows = (coefficient_coverage(rng, args.trials) + pooled_coverage(rng, 3 * args.trials)
             + band_coverage(rng, max(1, args.trials // 4)) + frequency_coverage(rng, args.trials))
     print(f"coverage on simulated runs (seed {args.seed}); nominal 95 % unless said otherwise\n")
     print("| what | covered | trials | share | 95 % binomial interval |")

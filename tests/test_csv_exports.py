@@ -266,3 +266,16 @@ def test_stderr_holds_fieldtest_lines_only_without_verbose(tmp_path):
     assert done.returncode == 1
     assert "FAILED" in done.stdout
     assert done.stderr.strip() == "", done.stderr
+
+
+def test_a_units_row_in_grad_is_not_read_as_gradians(tmp_path):
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "posture.csv").write_text("\n".join(["time_s,roll_deg,lateral_mm", "s,Grad,mm", *_rows()]) + "\n")
+    channels = {"roll": {"column": "roll_deg"}, "lateral": {"column": "lateral_mm"}}
+    outcome, _ = ingest(write_run(run, _posture(units_row=True, channels=channels)), tmp_path / "out")
+    assert "German exports use for degrees and pint reads as gradians" in error_of(outcome)
+    channels["roll"]["unit"] = "deg"
+    outcome, tables = ingest(write_run(run, _posture(units_row=True, channels=channels)), tmp_path / "out2")
+    assert outcome.ok, outcome.errors
+    _check(tables)

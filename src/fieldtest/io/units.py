@@ -130,6 +130,11 @@ def resolve_unit(signal: str, unit: str | None, declared: str | None, *, scaled:
     if normal is not None and normal.lower() in RAW_COUNTS:
         raise UnitError(f"the file declares raw counts ({declared!r}), not a physical unit",
                         hint=f"Set scale and offset in {key} (physical = raw × scale + offset) and unit.")
+    if normal is not None and normal.lower() == "grad":  # German exports mean degrees; pint reads gradians
+        if unit is None:
+            raise UnitError(f"the file declares unit {declared!r}, which German exports use for degrees and pint "
+                            f"reads as gradians. Set unit in {key} ('deg' or 'gon')")
+        return unit, None
     if unit is None:
         if normal is None:
             raise UnitError(f"has no unit: run.toml gives none and the file declares none. Set unit in {key}")
