@@ -20,26 +20,55 @@ from fieldtest.cli.common import (
 )
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that every ``finally`` and temporary-file cleanup runs."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
+
+
 class FieldtestGroup(click.Group):
-    """The command group; with ``--json`` anywhere on the line, usage errors come out as JSON too."""
+    """The command group. With ``--json`` anywhere on the line, usage errors come out as JSON too.
+
+    Ctrl-C exits 130 and SIGTERM 143 (128 + the signal), each with one line; both unwind the
+    stack first, so temporary files are removed and no half-written file is left.
+    """
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        import signal
         import sys
 
         argv = list(sys.argv[1:] if args is None else args)
-        if not standalone_mode or "--json" not in argv:
+        if not standalone_mode:
             return super().main(argv, prog_name, complete_var, standalone_mode, **extra)
+        as_json = "--json" in argv
+        previous = signal.signal(signal.SIGTERM, _terminate)
         try:
-            return super().main(argv, prog_name, complete_var, standalone_mode=False, **extra)
+            code = super().main(argv, prog_name, complete_var, standalone_mode=False, **extra)
         except click.ClickException as exc:
-            import json
+            if as_json:
+                import json
 
-            kind = "usage" if isinstance(exc, click.UsageError) else "error"
-            click.echo(json.dumps({"error": exc.format_message(), "kind": kind, "exit_code": exc.exit_code}))
+                kind = "usage" if isinstance(exc, click.UsageError) else "error"
+                click.echo(json.dumps({"error": exc.format_message(), "kind": kind, "exit_code": exc.exit_code}))
+            else:
+                exc.show()
             sys.exit(exc.exit_code)
-        except click.Abort:
-            click.echo('{"error": "aborted", "kind": "abort", "exit_code": 1}')
+        except click.Abort as exc:
+            if isinstance(exc.__cause__, KeyboardInterrupt):
+                click.echo("fieldtest: interrupted (Ctrl-C); the runs that finished are complete, the rest run "
+                           "again on the next invocation", err=True)
+                sys.exit(130)
+            click.echo("Aborted!", err=True)
             sys.exit(1)
+        except Terminated:
+            click.echo("fieldtest: stopped (SIGTERM); the runs that finished are complete, the rest run again on "
+                       "the next invocation", err=True)
+            sys.exit(143)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        sys.exit(code if isinstance(code, int) else 0)
 
 
 @click.group(cls=FieldtestGroup, context_settings=CONTEXT_SETTINGS)
@@ -207,3 +236,4 @@ from fieldtest.cli import info as _info  # noqa: E402,F401
 from fieldtest.cli import model as _model  # noqa: E402,F401
 from fieldtest.cli import report as _report  # noqa: E402,F401
 from fieldtest.cli import sim as _sim  # noqa: E402,F401
+from fieldtest.cli import verify as _verify  # noqa: E402,F401

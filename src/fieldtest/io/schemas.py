@@ -179,7 +179,10 @@ class Results(_Doc):
 
     schema_: Literal["fieldtest.results/1"] = Field(alias="schema", description="the format and its version")
     run_id: str = Field(description="run.toml's run_id, else the run folder's name")
-    status: Literal["ok", "failed"] = Field(description="failed when any stage failed; errors says why")
+    status: Literal["ok", "failed", "running"] = Field(
+        description="failed when any stage failed (errors says why); running while a re-run is under way, or "
+                    "after one was cut short: the numbers then describe the outputs before it")
+    running_since_stage: str | None = Field(None, description="with status running: the first stage re-run")
     errors: list[RunError] = Field(description="empty when the run is ok")
     warnings: list[str] = Field(description="problems worth a look that did not stop the run, one line each")
     notes: list[str] = Field([], description="information that is no problem (a step skipped by choice)")

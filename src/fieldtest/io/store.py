@@ -184,10 +184,15 @@ def sha256_file(path: Path) -> str:
     return _sha256(str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
 
 
-@functools.lru_cache(maxsize=1024)
-def _sha256(path: str, size: int, mtime_ns: int, inode: int) -> str:
+def sha256_now(path: Path) -> str:
+    """``sha256:<hex>`` of a file, read now, whatever its size and modification time say."""
     with open(path, "rb") as fh:
         return f"sha256:{hashlib.file_digest(fh, 'sha256').hexdigest()}"
+
+
+@functools.lru_cache(maxsize=1024)
+def _sha256(path: str, size: int, mtime_ns: int, inode: int) -> str:
+    return sha256_now(Path(path))
 
 
 class RunStore:

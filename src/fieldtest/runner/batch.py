@@ -89,14 +89,20 @@ def run_batch(path: Path, *, echo=print) -> tuple[int, dict]:
             echo(f"{entry.out}: error: {exc}")
             reports.append(report)
             continue
-        entry.out.mkdir(parents=True, exist_ok=True)
         lock = FileLock(str(entry.out / LOCK_NAME), timeout=0)
         try:
+            entry.out.mkdir(parents=True, exist_ok=True)
             lock.acquire()
-        except Timeout:
+        except Timeout:  # before OSError: filelock's Timeout is a TimeoutError
             report["status"] = "busy"
             busy = True
             echo(f"{entry.out}: busy (another batch holds {LOCK_NAME}); skipped")
+            reports.append(report)
+            continue
+        except OSError as exc:  # an output folder that cannot be made or written: one line, the batch goes on
+            report.update(status="error", error=f"{entry.out}: cannot be written ({exc.strerror or exc})")
+            failed = True
+            echo(f"{entry.out}: error: cannot be written ({exc.strerror or exc})")
             reports.append(report)
             continue
         log = CampaignLog(entry.out)

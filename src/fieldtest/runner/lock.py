@@ -17,7 +17,7 @@ import datetime as dt
 import json
 from pathlib import Path
 
-from fieldtest.io.store import sha256_file, write_json
+from fieldtest.io.store import sha256_file, sha256_now, write_json
 
 LOCK_FILE = "fieldtest.lock.json"
 SCHEMA = "fieldtest.lock/1"
@@ -29,6 +29,23 @@ def fingerprint(path: Path, previous: dict | None = None) -> dict:
     if previous and previous.get("size") == st.st_size and previous.get("mtime_ns") == st.st_mtime_ns:
         return previous
     return {"sha256": sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def verify(root: Path) -> list[tuple[str, str]]:
+    """Re-hash every artefact a run's lock record lists; ``(artefact, problem)`` for each that differs.
+
+    The size+mtime shortcut of :func:`fingerprint` misses a file changed with both kept; this
+    reads every byte again.
+    """
+    problems = []
+    for stage, entry in sorted(RunLock(root).stages.items()):
+        for name, want in sorted(entry.get("outputs", {}).items()):
+            path = root / name
+            if not path.is_file():
+                problems.append((name, f"missing (written by {stage})"))
+            elif sha256_now(path) != want["sha256"]:
+                problems.append((name, f"differs from what {stage} wrote (sha256)"))
+    return problems
 
 
 def digests(prints: dict[str, dict]) -> dict[str, str]:

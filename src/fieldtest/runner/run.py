@@ -228,6 +228,8 @@ def process_run(
             continue
         if progress:
             progress(store.run_id, stage.name, "start")
+        if not ran and store.results_path.is_file():
+            mark_running(store.results_path, stage.name)  # no stale truth while the run's outputs change
         store.clear_stage(stage.name)  # a stage half rewritten never counts as done
         lock.forget(stage.name)
         lock.save()
@@ -274,6 +276,20 @@ def process_run(
     )
 
 
+def mark_running(path: Path, stage: str) -> None:
+    """Mark a run's results.json as out of date before its first re-run stage changes what it describes.
+
+    The old numbers stay for reference, but ``status`` is ``running`` (and stays so if the re-run
+    is cut short) until the run ends and the file is rewritten from the new stage outputs.
+    """
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        doc = {}
+    doc.update(status="running", running_since_stage=stage)
+    write_bytes(path, dumps_json(doc).encode("utf-8"))
+
+
 def campaign_runs(raw: Path) -> list[Path]:
     """The run folders under ``raw``; a usage error when there are none."""
     if not raw.is_dir():
@@ -285,9 +301,19 @@ def campaign_runs(raw: Path) -> list[Path]:
 
 
 def check_out_dir(raw: Path, out: Path) -> None:
-    """Outputs are never written inside the raw folder."""
-    if out.resolve().is_relative_to(raw.resolve()):
-        raise ConfigError(f"--out {out} lies inside the raw folder {raw}; raw data is read-only. Choose another --out.")
+    """Outputs never land in, or above, a raw run folder, whatever the arguments (symlinks resolved).
+
+    Refused: OUT inside RAW, and OUT that holds a raw run folder (``run camp/R01 --out camp``,
+    where OUT/R01 would be the run folder itself). Together they keep every OUT/<run_id> out
+    of, and off the top of, every raw run folder: a run id has no path separator.
+    """
+    out_r, raw_r = out.resolve(), raw.resolve()
+    hint = "raw data is read-only. Choose an --out outside the raw folders."
+    if out_r.is_relative_to(raw_r):
+        raise ConfigError(f"--out {out} lies inside the raw folder {raw}; {hint}")
+    for run_dir in find_run_dirs(raw):
+        if run_dir.resolve().is_relative_to(out_r):
+            raise ConfigError(f"--out {out} holds the raw run folder {run_dir}; {hint}")
 
 
 def _run_id_or_folder(run_dir: Path) -> str:

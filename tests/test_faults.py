@@ -1,0 +1,153 @@
+"""The raw side stays read-only whatever the arguments, and a batch reports an unwritable output in one line."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from click.testing import CliRunner
+from conftest import tree_hashes
+from synth import write_simple_run
+
+from fieldtest.cli.main import cli
+
+
+@pytest.fixture
+def camp(tmp_path):
+    write_simple_run(tmp_path / "camp" / "R01", duration_s=10.0)
+    write_simple_run(tmp_path / "camp" / "R02", duration_s=10.0)
+    return tmp_path / "camp"
+
+
+def _refused(args, raw_root):
+    before = tree_hashes(raw_root)
+    result = CliRunner().invoke(cli, ["run", *args, "--set", "report.pdf=false"])
+    assert result.exit_code == 2, result.output
+    assert "raw data is read-only" in result.output and "Traceback" not in result.output
+    assert tree_hashes(raw_root) == before  # nothing was written, not even a log
+    return result.output
+
+
+def test_a_run_folder_with_its_campaign_as_out_is_refused(camp):
+    # OUT/R01 would be the raw run folder itself
+    assert "holds the raw run folder" in _refused([str(camp / "R01"), "--out", str(camp)], camp)
+
+
+def test_out_equal_to_the_campaign_or_inside_it_is_refused(camp):
+    _refused([str(camp), "--out", str(camp)], camp)
+    _refused([str(camp), "--out", str(camp / "R01" / "out")], camp)
+
+
+def test_out_above_the_raw_folder_that_holds_it_is_refused(camp, tmp_path):
+    assert "holds the raw run folder" in _refused([str(camp), "--out", str(tmp_path)], camp)
+
+
+def test_a_symlink_into_the_raw_folder_is_refused(camp, tmp_path):
+    link = tmp_path / "out-link"
+    os.symlink(camp / "R02", link)
+    _refused([str(camp), "--out", str(link)], camp)
+
+
+def test_a_run_id_that_would_put_a_store_over_a_run_folder_is_refused(tmp_path):
+    raw = tmp_path / "data" / "camp"
+    run = write_simple_run(raw / "R01", duration_s=10.0)
+    text = (run / "run.toml").read_text()
+    (run / "run.toml").write_text(text.replace('run_id = "R01"', 'run_id = "camp"'))
+    # OUT/camp would be the campaign folder, which holds R01
+    assert "holds the raw run folder" in _refused([str(raw), "--out", str(tmp_path / "data")], raw)
+
+
+def test_a_sibling_out_is_fine(camp, tmp_path):
+    result = CliRunner().invoke(cli, ["run", str(camp / "R01"), "--out", str(tmp_path / "out"),
+                                      "--set", "report.pdf=false"])
+    assert result.exit_code == 0, result.output
+
+
+def test_batch_with_an_unwritable_out_prints_one_line(camp, tmp_path):
+    (tmp_path / "afile").write_text("not a folder")
+    batch = tmp_path / "b.toml"
+    batch.write_text(f'[[campaigns]]\nraw = "{camp}"\nout = "{tmp_path / "afile" / "out"}"\n')
+    result = CliRunner().invoke(cli, ["batch", str(batch)])
+    assert result.exit_code == 1
+    assert "Traceback" not in result.output
+    lines = [line for line in result.output.splitlines() if "cannot be written" in line]
+    assert len(lines) == 1 and "Not a directory" in lines[0]
+
+
+@pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_cleanly_with_its_exit_code(tmp_path, sig, code):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+
+    raw = tmp_path / "raw"
+    simulate_to(Scenario(run_id="S", case="field", duration_s=300.0, seed=5, artefacts={"pulse": True}), raw, fmt="csv")
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--set", "report.pdf=false", "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "S" / "sync" / "summary.json").is_file() and time.time() < deadline:  # ingest is recorded
+        time.sleep(0.02)
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert err.strip().splitlines()[-1].startswith("fieldtest: ") and "Traceback" not in err
+    assert not list(out.rglob(".*.tmp*"))  # the interrupted write removed its temporary file
+    again = subprocess.run([*cmd, "--json"], env=env, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert "ingest" not in json.loads(again.stdout)[0]["ran"]  # finished stages were kept
+
+
+def test_a_cut_short_rerun_leaves_results_marked_running(tmp_path):
+    import json
+
+    from fieldtest.runner import registry
+    from fieldtest.runner.run import process_run
+    from fieldtest.stages.params import FilterParams, Params, ReportParams
+
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=20.0)
+    out = tmp_path / "out"
+    params = Params(report=ReportParams(pdf=False))
+    assert process_run(run, out, params=params).ok
+    assert json.loads((out / "R1" / "results.json").read_text())["status"] == "ok"
+
+    import dataclasses
+
+    def cut(ctx, section):  # the process dies while fit re-runs
+        raise KeyboardInterrupt
+
+    stages = tuple(dataclasses.replace(s, func=cut) if s.name == "fit" else s for s in registry.STAGES)
+    changed = params.model_copy(update={"filter": FilterParams(cutoff_hz=1.5)})
+    with pytest.raises(KeyboardInterrupt):
+        process_run(run, out, params=changed, pipeline=stages)
+    doc = json.loads((out / "R1" / "results.json").read_text())
+    assert doc["status"] == "running" and doc["running_since_stage"] == "filter"
+    assert process_run(run, out, params=changed).ok  # the next run rewrites it
+    doc = json.loads((out / "R1" / "results.json").read_text())
+    assert doc["status"] == "ok" and "running_since_stage" not in doc
+
+
+def test_verify_finds_an_artefact_corrupted_with_its_size_and_mtime_kept(tmp_path):
+    from fieldtest.runner.run import process_run
+    from fieldtest.stages.params import Params, ReportParams
+
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=20.0)
+    out = tmp_path / "out"
+    assert process_run(run, out, params=Params(report=ReportParams(pdf=False))).ok
+    assert CliRunner().invoke(cli, ["verify", str(out)]).exit_code == 0
+    target = out / "R1" / "filter" / "filtered.parquet"
+    st = target.stat()
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte, same size
+    target.write_bytes(bytes(data))
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the same mtime
+    result = CliRunner().invoke(cli, ["verify", str(out)])
+    assert result.exit_code == 1
+    assert "R1: filter/filtered.parquet: differs from what filter wrote (sha256)" in result.output
