@@ -151,3 +151,56 @@ def test_verify_finds_an_artefact_corrupted_with_its_size_and_mtime_kept(tmp_pat
     result = CliRunner().invoke(cli, ["verify", str(out)])
     assert result.exit_code == 1
     assert "R1: filter/filtered.parquet: differs from what filter wrote (sha256)" in result.output
+
+
+HOLD = """
+import sys, time
+from pathlib import Path
+from fieldtest.runner.outlock import out_lock
+with out_lock(Path(sys.argv[1])):
+    print("held", flush=True)
+    time.sleep(float(sys.argv[2]))
+"""
+
+
+def test_a_second_writer_exits_75_naming_the_holder_or_waits(camp, tmp_path):
+    import json
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out), "4"], env=env, stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    cmd = [sys.executable, "-m", "fieldtest", "run", str(camp), "--out", str(out), "--set", "report.pdf=false"]
+    busy = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert busy.returncode == 75, busy.stderr
+    assert f"PID {holder.pid} on {socket.gethostname()}" in busy.stderr and "--wait" in busy.stderr
+    assert not (out / "R01").exists()  # it wrote nothing
+    t0 = time.time()
+    waited = subprocess.run([*cmd, "--wait", "--json"], env=env, capture_output=True, text=True)
+    assert waited.returncode == 0, waited.stderr
+    assert holder.wait(timeout=30) == 0 and time.time() - t0 > 1.0  # it queued behind the holder
+    assert all(o["status"] == "ok" for o in json.loads(waited.stdout))
+
+
+def test_a_lock_left_by_a_killed_writer_never_blocks(camp, tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out), "60"], env=env, stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    holder.send_signal(signal.SIGKILL)
+    holder.wait()
+    assert (out / ".fieldtest-out.holder.json").is_file()  # the killed holder left its files behind
+    result = CliRunner().invoke(cli, ["run", str(camp), "--out", str(out), "--set", "report.pdf=false", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)[0]["status"] == "ok"

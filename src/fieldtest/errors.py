@@ -72,6 +72,10 @@ class CalibrationError(FieldtestError, ValueError):
     """Calibrated coefficients are not fit for the use asked of them (e.g. from runs that disagree)."""
 
 
+class BusyError(FieldtestError, RuntimeError):
+    """Another process is writing the same output folder (exit status 75, EX_TEMPFAIL)."""
+
+
 class SignalError(FieldtestError, ValueError):
     """Arguments to a signal-processing function are out of range (e.g. cut-off ≥ Nyquist)."""
 

@@ -19,6 +19,8 @@ CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 
 
 verbose_option = click.option("--verbose", "-v", is_flag=True, help="Show tracebacks and more detail.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the outcome as JSON.")
+wait_option = click.option("--wait", is_flag=True,
+                           help="If another fieldtest is writing OUT, wait for it (default: exit 75 at once).")
 out_option = click.option(
     "--out", "-o", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
     help="Output folder; each run writes OUT/<run_id>/.",
@@ -50,10 +52,16 @@ def handle_errors(func: Callable) -> Callable:
     def wrapper(*args, **kwargs):
         from fieldtest.errors import FieldtestError
 
+        from fieldtest.errors import BusyError
+
         verbose = kwargs.get("verbose", False)
         try:
             with quiet_libraries(verbose):
                 return func(*args, **kwargs)
+        except BusyError as exc:
+            busy = click.ClickException(str(exc))
+            busy.exit_code = 75  # EX_TEMPFAIL: try again later
+            raise busy from exc
         except FieldtestError as exc:
             if verbose:
                 traceback.print_exc()

@@ -17,6 +17,7 @@ from fieldtest.cli.common import (
     usage_errors,
     vehicles_option,
     verbose_option,
+    wait_option,
 )
 
 
@@ -91,9 +92,10 @@ def _params(config: Path | None, overrides: tuple[str, ...], raw: Path):
 
 def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json: bool, verbose: bool,
                 jobs: int = 1, scheduler: str | None = None, force: bool = False, force_from: str | None = None,
-                config: Path | None = None, overrides: tuple[str, ...] = (), vehicles_dirs: tuple[Path, ...] = ()
-                ) -> None:
+                config: Path | None = None, overrides: tuple[str, ...] = (), vehicles_dirs: tuple[Path, ...] = (),
+                wait: bool = False) -> None:
     from fieldtest.cli.progress import Reporter
+    from fieldtest.runner.outlock import out_lock
     from fieldtest.runner.registry import STAGES
     from fieldtest.runner.run import campaign_runs, check_out_dir, process_campaign
 
@@ -101,18 +103,19 @@ def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json
         check_out_dir(raw, out)  # before anything is written, even the log
         params = _params(config, overrides, raw)
         n_runs = len(campaign_runs(raw))
-    reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGES), verbose=verbose, quiet=as_json)
-    outcomes = []
-    try:
-        with usage_errors():
-            outcomes = process_campaign(raw, out, stages=stages, params=params, jobs=jobs, scheduler=scheduler,
-                                        force=force, force_from=force_from, vehicles_dirs=vehicles_dirs,
-                                        progress=reporter.stage if jobs <= 1 and not scheduler else None,
-                                        on_done=reporter.run_done, campaign=stages is None)
-    finally:
-        reporter.close(outcomes)
-    reporter.summary_table(outcomes)
-    echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)
+    with out_lock(out, wait=wait):  # one writer per output folder
+        reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGES), verbose=verbose, quiet=as_json)
+        outcomes = []
+        try:
+            with usage_errors():
+                outcomes = process_campaign(raw, out, stages=stages, params=params, jobs=jobs, scheduler=scheduler,
+                                            force=force, force_from=force_from, vehicles_dirs=vehicles_dirs,
+                                            progress=reporter.stage if jobs <= 1 and not scheduler else None,
+                                            on_done=reporter.run_done, campaign=stages is None)
+        finally:
+            reporter.close(outcomes)
+        reporter.summary_table(outcomes)
+        echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)
 
 
 def pipeline_options(func):
@@ -128,6 +131,7 @@ def pipeline_options(func):
         click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
                      help="Override one parameter, e.g. --set filter.cutoff_hz=1.5 (repeatable)."),
         vehicles_option,
+        wait_option,
     ]
     for option in reversed(options):
         func = option(func)
@@ -143,8 +147,8 @@ def pipeline_options(func):
 @verbose_option
 @handle_errors
 def run(raw: Path, out: Path, jobs: int, scheduler: str | None, force: bool, config: Path | None,
-        overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], force_from: str | None, as_json: bool,
-        verbose: bool) -> None:
+        overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], wait: bool, force_from: str | None,
+        as_json: bool, verbose: bool) -> None:
     """Run every stage for every run folder under RAW, skipping work that is up to date.
 
     RAW is a campaign folder (every folder below it that holds a run.toml is a run) or a
@@ -160,7 +164,7 @@ def run(raw: Path, out: Path, jobs: int, scheduler: str | None, force: bool, con
       fieldtest run data/raw/sample --out reports/sample --from fit
     """
     _run_stages(raw, out, None, as_json=as_json, verbose=verbose, jobs=jobs, scheduler=scheduler, force=force,
-                force_from=force_from, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs)
+                force_from=force_from, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs, wait=wait)
 
 
 def _stage_command(name: str, summary: str) -> None:
@@ -176,9 +180,10 @@ def _stage_command(name: str, summary: str) -> None:
     @verbose_option
     @handle_errors
     def command(raw: Path, out: Path, jobs: int, scheduler: str | None, force: bool, config: Path | None,
-                overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], as_json: bool, verbose: bool) -> None:
+                overrides: tuple[str, ...], vehicles_dirs: tuple[Path, ...], wait: bool, as_json: bool,
+                verbose: bool) -> None:
         _run_stages(raw, out, (name,), as_json=as_json, verbose=verbose, jobs=jobs, scheduler=scheduler,
-                    force=force, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs)
+                    force=force, config=config, overrides=overrides, vehicles_dirs=vehicles_dirs, wait=wait)
 
 
 _stage_command("ingest", "Read raw sources, check their time bases, convert units and write Parquet.")

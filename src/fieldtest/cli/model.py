@@ -17,6 +17,7 @@ from fieldtest.cli.common import (
     usage_errors,
     vehicles_option,
     verbose_option,
+    wait_option,
 )
 from fieldtest.cli.main import cli
 
@@ -67,11 +68,12 @@ def coefficients(vehicle: str, vehicles_dirs: tuple[Path, ...], as_json: bool, v
 @click.option("--limit", type=float, default=0.8, show_default=True, help="|D̂| limit.")
 @click.option("--strict", is_flag=True,
               help="Refuse coefficients from calibration runs that disagree (exit 1) instead of warning.")
+@wait_option
 @json_option
 @verbose_option
 @handle_errors
 def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float, limit: float, strict: bool,
-            as_json: bool, verbose: bool) -> None:
+            wait: bool, as_json: bool, verbose: bool) -> None:
     """Estimate D from posture alone, for every run folder under RAW.
 
     Applies calibrated coefficients to the posture log (roll and lateral), low-passed as in
@@ -84,9 +86,12 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
     Example:
       fieldtest predict data/service --coefficients reports/sample/coefficients.json --out reports/service
     """
-    from fieldtest.runner.run import predict_campaign
+    from fieldtest.runner.outlock import out_lock
+    from fieldtest.runner.run import check_out_dir, load_coefficients, predict_campaign
 
     with usage_errors():
-        outcomes = predict_campaign(raw, out, coefficients_file=coefficients_file, warning_level=warning_level,
-                                    limit=limit, strict=strict)
+        check_out_dir(raw, out)
+        doc = load_coefficients(coefficients_file, strict=strict)  # before anything is written
+    with out_lock(out, wait=wait), usage_errors():
+        outcomes = predict_campaign(raw, out, coefficients=doc, warning_level=warning_level, limit=limit)
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

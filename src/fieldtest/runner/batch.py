@@ -1,4 +1,4 @@
-"""Scheduled batch reprocessing: a batch file of campaigns, each under a non-blocking lock.
+"""Scheduled batch reprocessing: a batch file of campaigns, each under its output folder's lock (non-blocking).
 
 Batch file (TOML); paths are relative to the batch file's folder::
 
@@ -17,21 +17,22 @@ by another batch and was skipped; try again later.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import time
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.errors import BusyError, ConfigError, FieldtestError
 from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.store import write_json
 from fieldtest.runner.log import CampaignLog, outcome_line
+from fieldtest.runner.outlock import out_lock
 from fieldtest.runner.params import campaign_config_for, load_params
 from fieldtest.runner.run import RunOutcome, check_out_dir, process_campaign
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_BUSY = 0, 1, 2, 75
-LOCK_NAME = ".fieldtest-batch.lock"
 
 
 class CampaignEntry(BaseModel):
@@ -73,8 +74,6 @@ def run_batch(path: Path, *, echo=print) -> tuple[int, dict]:
     Returns the exit code and the summary (also written to each campaign's
     ``OUT/batch-summary.json`` and to the batch's ``summary`` file).
     """
-    from filelock import FileLock, Timeout
-
     batch = load_batch(path)
     started = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     reports, busy, failed = [], False, False
@@ -89,14 +88,13 @@ def run_batch(path: Path, *, echo=print) -> tuple[int, dict]:
             echo(f"{entry.out}: error: {exc}")
             reports.append(report)
             continue
-        lock = FileLock(str(entry.out / LOCK_NAME), timeout=0)
+        held = contextlib.ExitStack()
         try:
-            entry.out.mkdir(parents=True, exist_ok=True)
-            lock.acquire()
-        except Timeout:  # before OSError: filelock's Timeout is a TimeoutError
+            held.enter_context(out_lock(entry.out))  # one writer per output folder, batch or not
+        except BusyError as exc:
             report["status"] = "busy"
             busy = True
-            echo(f"{entry.out}: busy (another batch holds {LOCK_NAME}); skipped")
+            echo(f"{entry.out}: busy ({exc.message}); skipped")
             reports.append(report)
             continue
         except OSError as exc:  # an output folder that cannot be made or written: one line, the batch goes on
@@ -130,7 +128,7 @@ def run_batch(path: Path, *, echo=print) -> tuple[int, dict]:
             log.write(f"batch {path}: {report['status']} in {report['seconds']:.1f} s")
             log.close()
             write_json(entry.out / "batch-summary.json", {"batch": str(path), "started": started, **report})
-            lock.release()
+            held.close()
         reports.append(report)
     code = EXIT_FAILED if failed else EXIT_BUSY if busy else EXIT_OK
     summary = {"schema": "fieldtest.batch/1", "batch": str(path), "started": started,

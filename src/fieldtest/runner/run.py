@@ -407,23 +407,33 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
     return result
 
 
-def predict_campaign(raw: Path, out: Path, *, coefficients_file: Path, warning_level: float = 0.6,
-                     limit: float = 0.8, strict: bool = False, **kwargs) -> list[RunOutcome]:
-    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``.
+def load_coefficients(path: Path, *, strict: bool = False) -> dict:
+    """A coefficients.json, checked. Coefficients from calibration runs that disagree are
+    refused with ``strict`` (:class:`CalibrationError`); without it, predict warns in every run.
 
-    Coefficients from calibration runs that disagree are used with a warning in every
-    run's results; with ``strict`` they are refused (:class:`CalibrationError`).
+    Raises
+    ------
+    ConfigError
+        Not JSON, or not a fieldtest coefficients file.
     """
     from fieldtest.stages.predict import check_coefficients, disagreement
 
     try:
-        doc = json.loads(coefficients_file.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"cannot be read as JSON: {exc}", file=str(coefficients_file)) from exc
-    check_coefficients(doc, file=str(coefficients_file))
+        raise ConfigError(f"cannot be read as JSON: {exc}", file=str(path)) from exc
+    check_coefficients(doc, file=str(path))
     if strict and (why := disagreement(doc)):
-        raise CalibrationError(f"refused (--strict): {why}", file=str(coefficients_file),
+        raise CalibrationError(f"refused (--strict): {why}", file=str(path),
                                hint="Calibrate on runs that agree, or drop --strict to use them with a warning.")
+    return doc
+
+
+def predict_campaign(raw: Path, out: Path, *, coefficients: dict, warning_level: float = 0.6,
+                     limit: float = 0.8, **kwargs) -> list[RunOutcome]:
+    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``,
+    with the coefficients :func:`load_coefficients` read."""
+    doc = coefficients
     params = PredictPipelineParams(predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
     return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES, **kwargs)
 
