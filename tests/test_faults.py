@@ -204,3 +204,58 @@ def test_a_lock_left_by_a_killed_writer_never_blocks(camp, tmp_path):
     result = CliRunner().invoke(cli, ["run", str(camp), "--out", str(out), "--set", "report.pdf=false", "--json"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)[0]["status"] == "ok"
+
+
+def _workers_of(pid: int) -> list[int]:
+    """The process-pool workers a fieldtest process spawned (not its resource tracker)."""
+    from pathlib import Path
+
+    found = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            status = (proc / "status").read_text()
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        ppid = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("PPid:")), None)
+        if ppid == pid and "spawn_main" in cmdline:
+            found.append(int(proc.name))
+    return found
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
+def test_a_killed_pool_worker_fails_no_run(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    raw = tmp_path / "raw"
+    for i in range(4):
+        write_simple_run(raw / f"R{i}", duration_s=60.0, seed=i)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out), "--jobs", "2",
+           "--set", "report.pdf=false", "--json"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline, victim = time.time() + 60, None
+    while victim is None and time.time() < deadline:
+        started = list(out.glob("*/fieldtest.lock.json"))  # a worker is inside a run
+        workers = _workers_of(proc.pid)
+        if started and workers:
+            victim = workers[0]
+        time.sleep(0.02)
+    assert victim is not None, "no worker was seen at work"
+    os.kill(victim, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == 0, stderr
+    outcomes = json.loads(stdout)
+    assert [o["status"] for o in outcomes] == ["ok"] * 4  # before: every run still queued failed
+    retried = [o for o in outcomes if any("fresh worker" in w for w in o["warnings"])]
+    assert retried  # recorded as such, in the outcome and in results.json
+    for o in retried:
+        assert any("fresh worker" in w for w in json.loads((out / o["run_id"] / "results.json").read_text())["warnings"])

@@ -345,6 +345,42 @@ def _executor(jobs: int, scheduler: str | None):
     return pool, pool.shutdown
 
 
+def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict) -> list[Path]:
+    """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    lost = []
+    executor, close = _executor(jobs, scheduler)
+    try:
+        futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
+        for fut in as_completed(futures):
+            run_dir = futures[fut]
+            try:
+                outcome = fut.result()
+            except BrokenProcessPool:
+                lost.append(run_dir)
+                continue
+            except Exception as exc:  # the task could not run (a Dask worker lost, a pickling error)
+                outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
+                                     [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
+            finish(str(run_dir), outcome)
+    finally:
+        close()
+    return sorted(lost)
+
+
+def _add_warning(out: Path, outcome: RunOutcome, text: str) -> None:
+    """Add a warning to a finished run's outcome and its results.json."""
+    outcome.warnings.append(text)
+    path = out / outcome.run_id / "results.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return
+    doc.setdefault("warnings", []).append(text)
+    write_bytes(path, dumps_json(doc).encode("utf-8"))
+
+
 def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int = 1, scheduler: str | None = None,
                      progress: Progress | None = None, on_done: Callable[[RunOutcome], None] | None = None,
                      **kwargs) -> list[RunOutcome]:
@@ -385,19 +421,18 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
         for run_dir in todo:
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
-        executor, close = _executor(jobs, scheduler)
-        try:
-            futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
-            for fut in as_completed(futures):
-                run_dir = futures[fut]
-                try:
-                    outcome = fut.result()
-                except Exception as exc:  # the worker died or could not run the task
-                    outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
-                                         [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
-                finish(str(run_dir), outcome)
-        finally:
-            close()
+        lost = _in_pool(todo, out, jobs, scheduler, finish, kwargs)
+        # A worker that dies breaks the pool, and every run it still held fails with it. Each of
+        # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
+        # again fails by itself and takes no other run with it.
+        for run_dir in lost:
+            again = _in_pool([run_dir], out, 1, None, finish, kwargs)
+            if again:
+                finish(str(run_dir), RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed", [
+                    {"stage": "worker", "message": "its worker process died twice (killed, or out of memory?)"}]))
+            else:
+                _add_warning(out, outcomes[str(run_dir)], "re-run once in a fresh worker: a worker of the "
+                                                         "process pool died while this run was queued or running")
     result = [outcomes[k] for k in order]
     if campaign:
         from fieldtest.runner.campaign import finish_campaign
