@@ -259,3 +259,38 @@ def test_a_killed_pool_worker_fails_no_run(tmp_path):
     assert retried  # recorded as such, in the outcome and in results.json
     for o in retried:
         assert any("fresh worker" in w for w in json.loads((out / o["run_id"] / "results.json").read_text())["warnings"])
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_workers_die_with_their_parent(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    raw = tmp_path / "raw"
+    for i in range(4):
+        write_simple_run(raw / f"R{i}", duration_s=60.0, seed=i)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out), "--jobs", "2",
+           "--set", "report.pdf=false"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline, workers = time.time() + 60, []
+    while not (workers and list(out.glob("*/fieldtest.lock.json"))) and time.time() < deadline:
+        workers = _workers_of(proc.pid)
+        time.sleep(0.02)
+    assert workers, "no worker was seen at work"
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=60)
+    if sig == "SIGTERM":
+        assert proc.returncode == 143, err
+        assert not list(out.rglob(".*.tmp*"))
+    deadline = time.time() + 10
+    while any(Path(f"/proc/{w}").exists() for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists() and "zombie" not in
+             Path(f"/proc/{w}/status").read_text().lower()]
+    assert not alive, f"workers {alive} outlived their parent"

@@ -6,6 +6,7 @@ One bad run never stops the others: every problem with a run ends up in its resu
 from __future__ import annotations
 
 import json
+import os
 import time
 import traceback
 from collections.abc import Callable
@@ -341,8 +342,30 @@ def _executor(jobs: int, scheduler: str | None):
     from concurrent.futures import ProcessPoolExecutor
 
     # spawn, not fork: polars and pyarrow run thread pools, and a forked child can inherit a held lock
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
-    return pool, pool.shutdown
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
+
+    def close(*, interrupted: bool = False) -> None:
+        if interrupted:  # Ctrl-C or SIGTERM: stop the workers now, not after their current runs
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+        else:
+            pool.shutdown()
+
+    return pool, close
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """In each pool worker: exit as soon as the process that started it is gone (even SIGKILLed)."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="fieldtest-parent-watch", daemon=True).start()
 
 
 def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict) -> list[Path]:
@@ -351,6 +374,7 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
 
     lost = []
     executor, close = _executor(jobs, scheduler)
+    interrupted = False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
         for fut in as_completed(futures):
@@ -364,8 +388,14 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
                 outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
                                      [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
             finish(str(run_dir), outcome)
+    except BaseException:
+        interrupted = True
+        raise
     finally:
-        close()
+        if interrupted and scheduler is None:
+            close(interrupted=True)
+        else:
+            close()
     return sorted(lost)
 
 
