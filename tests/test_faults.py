@@ -225,10 +225,8 @@ def _workers_of(pid: int) -> list[int]:
     return found
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
-def test_a_killed_pool_worker_fails_no_run(tmp_path):
-    import json
-    import signal
+def _pool_at_work(tmp_path):
+    """`fieldtest run --jobs 2 --json` on four runs, once a pool worker is inside a run: (process, OUT, workers)."""
     import subprocess
     import sys
     import time
@@ -242,15 +240,21 @@ def test_a_killed_pool_worker_fails_no_run(tmp_path):
     cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out), "--jobs", "2",
            "--set", "report.pdf=false", "--json"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline, victim = time.time() + 60, None
-    while victim is None and time.time() < deadline:
-        started = list(out.glob("*/fieldtest.lock.json"))  # a worker is inside a run
+    deadline, workers = time.time() + 60, []
+    while not (workers and list(out.glob("*/fieldtest.lock.json"))) and time.time() < deadline:
         workers = _workers_of(proc.pid)
-        if started and workers:
-            victim = workers[0]
         time.sleep(0.02)
-    assert victim is not None, "no worker was seen at work"
-    os.kill(victim, signal.SIGKILL)
+    assert workers, "no worker was seen at work"
+    return proc, out, workers
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
+def test_a_killed_pool_worker_fails_no_run(tmp_path):
+    import json
+    import signal
+
+    proc, out, workers = _pool_at_work(tmp_path)
+    os.kill(workers[0], signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=180)
     assert proc.returncode == 0, stderr
     outcomes = json.loads(stdout)
@@ -265,24 +269,10 @@ def test_a_killed_pool_worker_fails_no_run(tmp_path):
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
 def test_workers_die_with_their_parent(tmp_path, sig):
     import signal
-    import subprocess
-    import sys
     import time
     from pathlib import Path
 
-    raw = tmp_path / "raw"
-    for i in range(4):
-        write_simple_run(raw / f"R{i}", duration_s=60.0, seed=i)
-    out = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
-    cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out), "--jobs", "2",
-           "--set", "report.pdf=false"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline, workers = time.time() + 60, []
-    while not (workers and list(out.glob("*/fieldtest.lock.json"))) and time.time() < deadline:
-        workers = _workers_of(proc.pid)
-        time.sleep(0.02)
-    assert workers, "no worker was seen at work"
+    proc, out, workers = _pool_at_work(tmp_path)
     proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=60)
     if sig == "SIGTERM":
