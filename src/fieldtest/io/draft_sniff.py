@@ -10,12 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest.errors import IngestError
-from fieldtest.io.draft_names import TIME_NAMES, TIME_UNITS, UNITS, split_name, match_signal
+from fieldtest.io.draft_names import TIME_NAMES, TIME_UNITS, UNITS, match_signal, split_name
+from fieldtest.io.readers.csv import DELIMITERS, NUMBER
 
 TEXT_SUFFIXES = (".csv", ".txt", ".tsv", ".dat", ".asc")
 BINARY_FORMATS = {".parquet": "parquet", ".pq": "parquet", ".tdms": "tdms", ".mf4": "mdf4", ".mdf": "mdf4"}
-_DELIMITERS = (",", ";", "\t", "|")
-_NUMBER = re.compile(r"^[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?$")
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}([.,]\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")
 _DMY = re.compile(r"^\d{2}\.\d{2}\.\d{4} \d{2}:\d{2}:\d{2}([.,]\d+)?$")
 
@@ -66,16 +65,16 @@ def _cells(line: str, delimiter: str) -> list[str]:
 
 
 def _numeric(cell: str) -> bool:
-    return bool(_NUMBER.match(cell) or _ISO.match(cell) or _DMY.match(cell))
+    return bool(NUMBER.match(cell) or _ISO.match(cell) or _DMY.match(cell))
 
 
 def _layout(lines: list[str]) -> tuple[str, int, bool] | None:
     """(delimiter, header line index, units row) of the first line followed by numeric rows."""
     best = None
-    for delimiter in _DELIMITERS:
+    for delimiter in DELIMITERS:
         for i, line in enumerate(lines[:60]):
             names = _cells(line, delimiter)
-            if len(names) < 2 or any(_NUMBER.match(n) for n in names if n):
+            if len(names) < 2 or any(NUMBER.match(n) for n in names if n):
                 continue
             rows = [r for r in lines[i + 1: i + 8] if r.strip() and not r.startswith("#")]
             if len(rows) < 2:
@@ -129,7 +128,7 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
     elif not _ISO.match(first):
         declared = TIME_UNITS.get((units[time_i] or "").strip("[]() ").lower()) or TIME_UNITS.get(
             (split_name(names[time_i])[1] or "").lower())
-        values = [float(r[time_i].replace(",", ".")) for r in data if _NUMBER.match(r[time_i])]
+        values = [float(r[time_i].replace(",", ".")) for r in data if NUMBER.match(r[time_i])]
         unit = declared or _time_unit_from_steps(values)
         if unit != "s":
             out.keys["time_unit"] = unit

@@ -20,10 +20,11 @@ from fieldtest.errors import IngestError
 from fieldtest.io.readers.base import EPOCH_MIN_S, TIME_UNITS, check_file, epoch, first_line, missing_column
 from fieldtest.io.runconfig import SourceSpec
 
-_NUMBER = re.compile(r"^[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?$")
+#: A number as text exports write one (either decimal mark); ``fieldtest init`` sniffs with these too.
+NUMBER = re.compile(r"^[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?$")
 _INTEGER = re.compile(r"^[+-]?\d+$")
 _DECIMAL_COMMA = re.compile(r"^[+-]?\d*,\d+([eE][+-]?\d+)?$")
-_DELIMITERS = (";", "\t", ",", "|")
+DELIMITERS = (",", ";", "\t", "|")
 
 
 @dataclass
@@ -136,12 +137,12 @@ def _check_header(layout: CsvLayout, spec: SourceSpec) -> None:
         raise IngestError(f"has a header name that is not valid {spec.encoding} text ({bad!r})",
                           hint="Set encoding, for example 'latin-1' or 'cp1252'.")
     if len(names) == 1:
-        other = [d for d in _DELIMITERS if d != spec.delimiter and d in names[0]]
+        other = [d for d in DELIMITERS if d != spec.delimiter and d in names[0]]
         if other:
             raise IngestError(f"has one column in its header, which holds {other[0]!r} "
                               f"(the header is {names[0][:60]!r})", hint=f"Set delimiter = {other[0]!r}.")
     numeric = [re.sub(r"_duplicated_\d+$", "", n).strip() for n in names]  # polars renames repeated names
-    if names and all(_NUMBER.match(n) for n in numeric):
+    if names and all(NUMBER.match(n) for n in numeric):
         raise IngestError(f"has a data row where the header should be (line {spec.skip_rows + 1}: "
                           f"{', '.join(numeric[:4])}…)",
                           hint=_header_elsewhere(spec.time, layout.lines, spec)
@@ -172,7 +173,7 @@ def _header_elsewhere(column: str, lines: list[str], spec: SourceSpec) -> str | 
 def _time_kind(cell: str, spec: SourceSpec) -> str:
     if spec.time_format:
         return "datetime-aware" if "%z" in spec.time_format else "datetime"
-    if _NUMBER.match(cell):
+    if NUMBER.match(cell):
         if spec.decimal == "." and _DECIMAL_COMMA.match(cell):
             raise IngestError(f"has a decimal comma in its first time cell {cell!r}", column=spec.time,
                               hint="Set decimal = ','.")
