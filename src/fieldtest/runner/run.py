@@ -283,11 +283,16 @@ def mark_running(path: Path, stage: str) -> None:
     The old numbers stay for reference, but ``status`` is ``running`` (and stays so if the re-run
     is cut short) until the run ends and the file is rewritten from the new stage outputs.
     """
+    _edit_results(path, lambda doc: doc.update(status="running", running_since_stage=stage))
+
+
+def _edit_results(path: Path, change: Callable[[dict], object]) -> None:
+    """Read a run's results.json, apply ``change`` to it, write it back (atomically); no file, no change."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
-        doc = {}
-    doc.update(status="running", running_since_stage=stage)
+        return
+    change(doc)
     write_bytes(path, dumps_json(doc).encode("utf-8"))
 
 
@@ -402,13 +407,7 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
 def _add_warning(out: Path, outcome: RunOutcome, text: str) -> None:
     """Add a warning to a finished run's outcome and its results.json."""
     outcome.warnings.append(text)
-    path = out / outcome.run_id / "results.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        return
-    doc.setdefault("warnings", []).append(text)
-    write_bytes(path, dumps_json(doc).encode("utf-8"))
+    _edit_results(out / outcome.run_id / "results.json", lambda doc: doc.setdefault("warnings", []).append(text))
 
 
 def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int = 1, scheduler: str | None = None,
