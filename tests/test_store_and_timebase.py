@@ -88,3 +88,20 @@ def test_a_killed_writes_temporary_file_goes_with_the_next_write(tmp_path):
     write_bytes(target, b"{}")
     assert target.read_bytes() == b"{}"
     assert not stale.exists() and other.exists()
+
+
+def test_remove_temporaries_takes_only_temporary_files(tmp_path):
+    from fieldtest.io.store import remove_temporaries, write_bytes
+
+    (tmp_path / "R01" / "sync").mkdir(parents=True)
+    killed = [tmp_path / "R01" / ".results.json.k1ll3d.tmp.json",
+              tmp_path / "R01" / "sync" / ".posture.parquet.x_9z.tmp.parquet"]
+    kept = [tmp_path / ".fieldtest-out.lock", tmp_path / "R01" / "results.json",
+            tmp_path / "R01" / "sync" / "posture.parquet"]
+    for path in kept:
+        write_bytes(path, b"whole")
+    for path in killed:
+        path.write_bytes(b"half")
+    assert sorted(remove_temporaries(tmp_path)) == sorted(killed)
+    assert all(p.exists() for p in kept) and not any(p.exists() for p in killed)
+    assert remove_temporaries(tmp_path / "not-there") == []

@@ -35,6 +35,21 @@ def _file_mode() -> int:
 _MODE = _file_mode()
 
 
+def remove_temporaries(folder: Path) -> list[Path]:
+    """Remove, under ``folder``, the temporary files of writes that were killed; return them.
+
+    Only for a folder no live process is writing into (its writers were stopped, and the
+    output lock is held).
+    """
+    removed = []
+    for tmp in folder.rglob(".*.*.tmp*"):  # the names atomic_path gives its temporary files
+        if tmp.is_file():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path beside ``path``; once the block succeeds it is fsynced and replaces it.

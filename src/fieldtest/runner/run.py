@@ -17,7 +17,7 @@ from pathlib import Path
 from fieldtest.errors import CalibrationError, ConfigError, FieldtestError
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
-from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
+from fieldtest.io.store import RunStore, dumps_json, remove_temporaries, write_bytes, write_json
 from fieldtest.io.vehicles import search_path
 from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
@@ -399,6 +399,10 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
     finally:
         if interrupted and scheduler is None:
             close(interrupted=True)
+            # the terminated workers could not clean up their half-written files; the OUT lock is
+            # still held, so nothing else writes there
+            for run_dir in todo:
+                remove_temporaries(out / _run_id_or_folder(run_dir))
         else:
             close()
     return sorted(lost)
