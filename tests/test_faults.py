@@ -272,9 +272,12 @@ def test_workers_die_with_their_parent(tmp_path, sig):
     import time
     from pathlib import Path
 
+    shm = Path("/dev/shm")
+    semaphores = set(shm.glob("sem.mp-*"))
     proc, out, workers = _pool_at_work(tmp_path)
     proc.send_signal(getattr(signal, sig))
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)  # once the workers, which share its stderr, are gone too
+    assert "leaked" not in err and "Traceback" not in err, err
     if sig == "SIGTERM":
         assert proc.returncode == 143, err
         assert not list(out.rglob(".*.tmp*"))
@@ -284,3 +287,5 @@ def test_workers_die_with_their_parent(tmp_path, sig):
     alive = [w for w in workers if Path(f"/proc/{w}").exists() and "zombie" not in
              Path(f"/proc/{w}/status").read_text().lower()]
     assert not alive, f"workers {alive} outlived their parent"
+    time.sleep(0.5)  # the resource tracker frees the pool's semaphores once the last of them is gone
+    assert not set(shm.glob("sem.mp-*")) - semaphores, "the pool's semaphores were leaked"

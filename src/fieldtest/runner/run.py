@@ -344,7 +344,15 @@ def _executor(jobs: int, scheduler: str | None):
         client = Client(scheduler)
         return client.get_executor(), client.close
     import multiprocessing
+    import sys
     from concurrent.futures import ProcessPoolExecutor
+
+    # The pool's semaphores are registered with multiprocessing's resource tracker, a process
+    # that outlives a SIGKILLed parent, frees them, and then warns that it had to. It is started
+    # with this process's -W options: the freeing stays, the warning goes.
+    quiet = "ignore:resource_tracker:UserWarning"
+    if quiet not in sys.warnoptions:
+        sys.warnoptions.append(quiet)
 
     # spawn, not fork: polars and pyarrow run thread pools, and a forked child can inherit a held lock
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
