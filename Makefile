@@ -30,11 +30,13 @@ test: $(VENV)/.installed-test
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest
 
-## make bench: throughput of each stage on a simulated one-hour run, and ingest of every
-## format beside the commit before the readers package (BENCH_BASELINE)
+## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
+## (notebook, CSV floor, PDF, --jobs 2), and ingest of every format beside the commit before
+## the readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
+	$(BIN)/python bench/bench_runner.py --pdf
 	$(BIN)/python bench/bench_ingest.py --baseline $(BENCH_BASELINE)
 
 ## make bench-runner: warm re-run and --jobs 2 against a cold --jobs 1 run

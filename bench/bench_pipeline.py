@@ -1,16 +1,26 @@
 """Throughput of each stage on a simulated one-hour run (about 936,000 samples per channel),
-beside the floor a library call sets for the same work.
+beside the floor a library call sets for the same work; then the side-by-side ratios.
 
-Run with ``make bench``. The machine is shared and noisy: each timing is the median of
-REPEATS runs; read the ratios.
+Side by side, in each of REPEATS rounds and in this order: ``fieldtest run`` with its
+reports (a fresh process and a fresh output folder, like a user's first run), the plain
+notebook of ``notebook_baseline.py`` (a fresh process too), the CSV-parse floor (pyarrow
+reads both logs) and the run's PDF alone (typesetting the report document that is already
+built). Ratios are of medians; the spread is the lowest and highest of the rounds.
+
+Run with ``make bench``. The machine is shared and noisy: read the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
+import json
+import os
+import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -78,6 +88,66 @@ def main() -> None:
     print(f"end to end with reports:    {analysis + stage_t['report']:.2f} s "
           f"(report {stage_t['report']:.2f} s = {stage_t['report'] / analysis:.2f} of the analysis)")
     print(f"ratio of end to end without reports to the CSV-parse floor: {analysis / floors['ingest'][1]:.2f}x")
+    side_by_side(args.duration_s, args.repeats)
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def _spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.2f} | {min(values):.2f}–{max(values):.2f}"
+
+
+def side_by_side(duration_s: float, repeats: int) -> None:
+    """The ratios the speed issue asks for, each pair measured in the same round."""
+    import pyarrow.csv as pacsv
+
+    from fieldtest.report.build import render_pdf
+    from fieldtest.report.run_report import run_document
+    from fieldtest.runner.lock import RunLock
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+
+    here = Path(__file__).parent
+    env = {**os.environ, "PYTHONPATH": str(here.parent / "src")}
+    rows: dict[str, list[float]] = {k: [] for k in ("fieldtest", "analysis", "report", "notebook", "floor", "pdf")}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        scn = Scenario(run_id="HOUR", case="field", duration_s=duration_s, seed=1, deflections=True,
+                       artefacts={"pulse": True, "gaps": 40, "spikes": 40})
+        run_dir = simulate_to(scn, root / "raw", fmt="csv")
+        files = [run_dir / "wheelset.csv", run_dir / "posture.csv"]
+        out = root / "out"
+        for _ in range(repeats):
+            shutil.rmtree(out, ignore_errors=True)
+            rows["fieldtest"].append(_timed(lambda: subprocess.run(
+                [sys.executable, "-m", "fieldtest", "run", str(run_dir), "--out", str(out), "--json"],
+                env=env, check=True, capture_output=True)))
+            stages = RunLock(out / "HOUR").stages
+            rows["report"].append(stages["report"]["seconds"])
+            rows["analysis"].append(sum(e["seconds"] for name, e in stages.items() if name != "report"))
+            rows["notebook"].append(_timed(lambda: subprocess.run(
+                [sys.executable, str(here / "notebook_baseline.py"), str(run_dir), str(root / "notebook")],
+                check=True, capture_output=True)))
+            rows["floor"].append(_timed(lambda: [pacsv.read_csv(f) for f in files]))
+            doc = run_document(out / "HOUR")
+            rows["pdf"].append(_timed(lambda: render_pdf(doc)))
+        status = json.loads((out / "HOUR" / "results.json").read_text())["status"]
+    med = {k: statistics.median(v) for k, v in rows.items()}
+    print(f"\nside by side, {repeats} rounds (run status {status}):\n")
+    print("| measured | median (s) | spread (s) | against | ratio |")
+    print("|---|---:|---|---|---:|")
+    print(f"| `fieldtest run`, HTML and PDF reports, whole process | {_spread(rows['fieldtest'])} | the notebook "
+          f"| {med['fieldtest'] / med['notebook']:.2f}× |")
+    print(f"| the notebook (`bench/notebook_baseline.py`), whole process | {_spread(rows['notebook'])} | | |")
+    print(f"| the stages without the report | {_spread(rows['analysis'])} | the CSV-parse floor "
+          f"| {med['analysis'] / med['floor']:.1f}× |")
+    print(f"| CSV-parse floor (pyarrow, both logs) | {_spread(rows['floor'])} | | |")
+    print(f"| report stage (figures, HTML, PDF) | {_spread(rows['report'])} | | |")
+    print(f"| the run's PDF alone (Typst) | {_spread(rows['pdf'])} | | |")
 
 
 if __name__ == "__main__":

@@ -112,7 +112,7 @@ def test_help_and_version_import_nothing_heavy():
                               capture_output=True, text=True, check=True)
         imported = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if "|" in line}
         heavy = {m for m in imported if m.split(".")[0] in
-                 ("numpy", "scipy", "matplotlib", "polars", "pyarrow", "pandas", "statsmodels", "weasyprint",
+                 ("numpy", "scipy", "matplotlib", "polars", "pyarrow", "pandas", "statsmodels", "typst",
                   "nptdms", "asammdf", "pint", "jinja2", "rich", "pydantic")}
         assert heavy == set(), (args, sorted(heavy)[:5])
 

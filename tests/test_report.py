@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from fieldtest.cli.main import cli
-from fieldtest.report.build import _num
+from fieldtest.report.document import num as _num
 
 SECTIONS = ["summary", "quality", "histories", "spectra", "fit", "peaks", "analytic", "safety", "provenance"]
 
@@ -54,7 +54,8 @@ def test_run_report_has_every_section_and_the_key_numbers(run_report):
         assert _num(d3[key], 5) in text, key
     assert _num(results["spectra"]["roll"]["dominant_hz"], 4) in text
     assert _num(results["sync"]["offset_s"], 7) in text
-    assert text.count("<svg") == 0 and html.count("<svg") >= 6  # figures inline, as markup
+    assert text.count("<svg") == 0  # figures inline: SVG as markup, the dense scatter as an embedded PNG
+    assert html.count("<svg") >= 5 and html.count('src="data:image/png;base64,') == 1
 
 
 def test_reports_are_self_contained(sim_campaign):
@@ -81,7 +82,24 @@ def test_script_in_a_description_comes_out_escaped(tmp_path):
     html = (tmp_path / "out" / "EVIL" / "report.html").read_text()
     assert "<script" not in html.lower()
     assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt;" in html
-    assert "<img" not in html.lower()
+    assert "<img src=x" not in html.lower() and "&lt;img src=x onerror=alert(1)&gt;" in html
+
+
+def test_markup_in_a_description_reaches_the_pdf_as_text(tmp_path):
+    from pypdf import PdfReader
+    from synth import simple_sources
+
+    from fieldtest.io.writers import write_run
+    from fieldtest.runner.run import process_run
+
+    # Typst markup, code, math, labels and comments, and HTML: all of it must come out as typed
+    markup = r'*bold* _em_ #set page(fill: red) $x^2$ <lbl> @lbl [a](b) \ // not a comment `raw` = H ~ <b>&amp;'
+    run = write_run(tmp_path / "raw" / "MARKUP", simple_sources(duration_s=30.0), fmt="csv", run_id="MARKUP",
+                    description=markup, vehicle="crh2-paper")
+    assert process_run(run, tmp_path / "out").ok
+    text = "".join(page.extract_text() for page in PdfReader(tmp_path / "out" / "MARKUP" / "report.pdf").pages)
+    squash = lambda s: "".join(s.split())  # noqa: E731 - the PDF's text extraction may move spaces
+    assert squash(markup) in squash(text)
 
 
 def test_pdf_has_pages_and_the_numbers_as_text(run_report):

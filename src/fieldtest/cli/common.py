@@ -41,7 +41,7 @@ def quiet_libraries(verbose: bool) -> Iterator[None]:
         return
     from fieldtest.io.readers.base import quiet
 
-    with quiet("asammdf", "nptdms", "fontTools", "weasyprint", "distributed"):
+    with quiet("asammdf", "nptdms", "distributed"):
         yield
 
 

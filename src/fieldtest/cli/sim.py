@@ -113,7 +113,7 @@ def cwc(vehicle: str, limit: float, speeds_kmh: str, wind_angle_deg: float, out:
         for r in rows)
     write_bytes(out / "cwc.csv", csv.encode())
     write_json(out / "cwc.json", doc)
-    write_bytes(out / "cwc.svg", cwc_figure(points, vehicle_name=veh.name, limit=limit).encode("utf-8"))
+    write_bytes(out / "cwc.svg", cwc_figure(points, vehicle_name=veh.name, limit=limit).data)
     if as_json:
         click.echo(json.dumps(doc, indent=2))
     else:

@@ -1,9 +1,10 @@
 """Figures for the reports, drawn with matplotlib's object API (no pyplot, no display).
 
-Every figure is returned as SVG text: vector in the HTML and in the PDF, and deterministic
-(fixed hash salt, no date). Text stays text (matplotlib escapes it), so it is small, sharp
-and searchable. Long records are drawn through min/max envelopes, which keep every peak;
-only the thousands of markers of a scatter plot are rasterised, inside the vector figure.
+Each figure is drawn once and returned as an :class:`~fieldtest.report.document.Image` that
+both reports embed. Figures of few points are SVG: vector, deterministic (fixed hash salt,
+no date), with text kept as text, so they are small, sharp and searchable. The scatter plot,
+thousands of markers, is a PNG at print resolution. Long records are drawn through min/max
+envelopes, which keep every peak.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ import io
 import numpy as np
 
 from fieldtest.core.envelope import minmax_envelope
+from fieldtest.report.document import Image
 
 WIDTH_IN = 7.2
+PRINT_DPI = 200
+_RC = {"svg.hashsalt": "fieldtest", "svg.fonttype": "none", "font.size": 9, "font.family": "DejaVu Sans"}
 COLORS = {"D": "#1f3b73", "roll": "#b5441b", "lateral": "#2a7f62", "D3": "#e08a00", "D2": "#7a4fbf",
           "D1": "#4aa3c9", "limit": "#c0392b", "QP": "#6b6b6b"}
 
@@ -30,16 +34,24 @@ def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = Fal
     return fig, axes
 
 
-def to_svg(fig) -> str:
-    """Render to SVG text, deterministically."""
+def to_svg(fig) -> Image:
+    """Render as SVG, deterministically: for figures of few points."""
     import matplotlib
 
-    buf = io.StringIO()
-    with matplotlib.rc_context({"svg.hashsalt": "fieldtest", "svg.fonttype": "none", "font.size": 9,
-                                "font.family": "DejaVu Sans", "savefig.dpi": 200}):
+    buf = io.BytesIO()
+    with matplotlib.rc_context(_RC):
         fig.savefig(buf, format="svg", metadata={"Date": None})
-    text = buf.getvalue()
-    return text[text.index("<svg"):]  # drop the XML prologue and doctype: the SVG goes inline
+    return Image("svg", buf.getvalue())
+
+
+def to_png(fig) -> Image:
+    """Render as PNG at print resolution: for figures of many points, which SVG would make slow."""
+    import matplotlib
+
+    buf = io.BytesIO()
+    with matplotlib.rc_context(_RC):
+        fig.savefig(buf, format="png", dpi=PRINT_DPI, metadata={"Software": None})
+    return Image("png", buf.getvalue())
 
 
 ENVELOPE_BINS = 800  # a 7.2 in figure is about 1,000 px wide at print resolution
@@ -50,7 +62,7 @@ def _line(ax, t, x, **kw):
     ax.plot(tt, xx, linewidth=0.7, **kw)
 
 
-def alignment(before: dict, after: dict, *, center_s: float, half_width_s: float = 8.0) -> str:
+def alignment(before: dict, after: dict, *, center_s: float, half_width_s: float = 8.0) -> Image:
     """D and roll around ``center_s``: on their own clocks, then on the common grid after sync."""
     fig, axes = _figure(3.0, 2, 1)
     for ax, data, title in ((axes[0, 0], before, "before: each on its own clock"),
@@ -71,7 +83,7 @@ def alignment(before: dict, after: dict, *, center_s: float, half_width_s: float
     return to_svg(fig)
 
 
-def time_histories(t: np.ndarray, series: dict[str, np.ndarray], *, limit_D: float, limit_QP: float) -> str:
+def time_histories(t: np.ndarray, series: dict[str, np.ndarray], *, limit_D: float, limit_QP: float) -> Image:
     """Roll, lateral, D with ±limit, and Q/P when present (the paper's Figs. 5, 14, 21)."""
     panels = [("roll", "roll (deg)"), ("lateral", "lateral (mm)"), ("D", "D")]
     if "QP" in series:
@@ -90,7 +102,7 @@ def time_histories(t: np.ndarray, series: dict[str, np.ndarray], *, limit_D: flo
 
 
 def spectra(freq: np.ndarray, amps: dict[str, np.ndarray], dominant: dict[str, float | None], units: dict[str, str],
-            *, fmax_hz: float = 6.0) -> str:
+            *, fmax_hz: float = 6.0) -> Image:
     """Amplitude spectra with the dominant frequency marked (Figs. 6, 16, 17)."""
     keys = list(amps)
     ncols = 2
@@ -113,7 +125,7 @@ def spectra(freq: np.ndarray, amps: dict[str, np.ndarray], dominant: dict[str, f
     return to_svg(fig)
 
 
-def fit_overlay(t: np.ndarray, D: np.ndarray, predictions: dict[str, np.ndarray], *, zoom_s: float = 5.0) -> str:
+def fit_overlay(t: np.ndarray, D: np.ndarray, predictions: dict[str, np.ndarray], *, zoom_s: float = 5.0) -> Image:
     """Measured D overlaid with D1, D2 and D3 (Figs. 18, 22), whole run and around the largest |D|."""
     fig, axes = _figure(4.4, 2, 1)
     center = float(t[int(np.nanargmax(np.abs(D)))]) if np.isfinite(D).any() else float(t[0])
@@ -130,14 +142,14 @@ def fit_overlay(t: np.ndarray, D: np.ndarray, predictions: dict[str, np.ndarray]
     return to_svg(fig)
 
 
-def scatter_and_residuals(t: np.ndarray, D: np.ndarray, D3: np.ndarray, *, max_points: int = 3000) -> str:
+def scatter_and_residuals(t: np.ndarray, D: np.ndarray, D3: np.ndarray, *, max_points: int = 3000) -> Image:
     """D against D3, and the residual D − D3 against time."""
     fig, axes = _figure(2.8, 1, 2)
     ok = np.isfinite(D) & np.isfinite(D3)
     idx = np.flatnonzero(ok)
     idx = idx[:: max(1, idx.size // max_points)]
     ax = axes[0, 0]
-    ax.plot(D3[idx], D[idx], ".", markersize=1.5, color=COLORS["D"], alpha=0.5, rasterized=True)
+    ax.plot(D3[idx], D[idx], ".", markersize=1.5, color=COLORS["D"], alpha=0.5)
     lo, hi = np.nanmin(D[ok]), np.nanmax(D[ok])
     ax.plot([lo, hi], [lo, hi], color=COLORS["limit"], linewidth=0.8)
     ax.set_xlabel("D3", fontsize=8)
@@ -148,10 +160,10 @@ def scatter_and_residuals(t: np.ndarray, D: np.ndarray, D3: np.ndarray, *, max_p
     ax.set_xlabel("time (s)", fontsize=8)
     ax.set_ylabel("D − D3", fontsize=8)
     ax.set_title("residuals", fontsize=8, loc="left")
-    return to_svg(fig)
+    return to_png(fig)
 
 
-def cerr_bars(peaks: list[dict], models: list[str]) -> str:
+def cerr_bars(peaks: list[dict], models: list[str]) -> Image:
     """CerrD of each model at each peak (Fig. 19)."""
     fig, axes = _figure(2.4)
     ax = axes[0, 0]
@@ -167,7 +179,7 @@ def cerr_bars(peaks: list[dict], models: list[str]) -> str:
     return to_svg(fig)
 
 
-def campaign_coefficients(rows: list[dict], pooled: dict | None) -> str:
+def campaign_coefficients(rows: list[dict], pooled: dict | None) -> Image:
     """Each run's C and E with its 95 % interval, and the pooled value as a band."""
     from matplotlib.ticker import MaxNLocator
 
@@ -194,7 +206,7 @@ def campaign_coefficients(rows: list[dict], pooled: dict | None) -> str:
     return to_svg(fig)
 
 
-def cwc_figure(points, *, vehicle_name: str, limit: float) -> str:
+def cwc_figure(points, *, vehicle_name: str, limit: float) -> Image:
     """Critical wind speed against train speed."""
     fig, axes = _figure(3.4)
     ax = axes[0, 0]

@@ -60,7 +60,7 @@ class FitParams(_Section):
 
 
 class ReportParams(_Section):
-    pdf: bool = Field(True, description="also write report.pdf (WeasyPrint)")
+    pdf: bool = Field(True, description="also write report.pdf (typeset by Typst)")
 
 
 class PredictParams(_Section):

@@ -1,0 +1,304 @@
+"""The run report as a :class:`~fieldtest.report.document.Document`, from a run's stored outputs.
+
+Nothing is recomputed except what only a figure needs (D on the raw wheelset clock for the
+alignment plot).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fieldtest import __version__
+from fieldtest.core import indices
+from fieldtest.core.dsp import lowpass_valid
+from fieldtest.core.signals import TIME_COLUMN
+from fieldtest.io.store import read_table, table_columns
+from fieldtest.report import figures
+from fieldtest.report.document import (
+    Cell,
+    Document,
+    Figure,
+    Heading,
+    Image,
+    Items,
+    Paragraph,
+    Section,
+    Table,
+    cells,
+    numeric,
+    interval,
+    num,
+)
+
+MODEL_ORDER = ("D3", "D2", "D1")
+NOT_AVAILABLE = "Not available for this run."
+
+
+def read_json(path: Path) -> dict | None:
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+
+
+def now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+
+
+def _summary(root: Path, stage: str) -> dict:
+    return read_json(root / stage / "summary.json") or {}
+
+
+def _optional_table(path: Path, columns: list[str] | None = None):
+    """The artefact's ``columns`` that it has (all when None), or ``(None, {})`` without the file."""
+    if not path.is_file():
+        return None, {}
+    if columns is not None:
+        present = set(table_columns(path))
+        columns = [c for c in columns if c in present]
+    return read_table(path, columns)
+
+
+def _figures(root: Path, results: dict, lee: str, limits: dict, fitted: list[str]) -> dict[str, Image | None]:
+    figs: dict[str, Image | None] = dict.fromkeys(
+        ("alignment", "time_histories", "spectra", "fit_overlay", "scatter", "cerr"))
+    aligned, a_meta = _optional_table(root / "sync" / "aligned.parquet", [TIME_COLUMN, "valid", "D", "roll_deg"])
+    wheel, _ = _optional_table(root / "ingest" / "wheelset.parquet", [TIME_COLUMN, "P_left_N", "P_right_N"])
+    post, _ = _optional_table(root / "ingest" / "posture.parquet", [TIME_COLUMN, "roll_deg"])
+    if aligned is not None and wheel is not None and post is not None:
+        fs = a_meta["grid_rate_hz"]
+        w = indices.leeward_frame(wheel, lee)
+        D_raw, ok_raw = indices.overturning(w["P_lee_N"], w["P_wind_N"])
+        roll_raw = indices.leeward_frame({"roll_deg": post["roll_deg"]}, lee)["roll_deg"]
+        valid = aligned["valid"].astype(bool)
+        smooth = lambda x, ok: lowpass_valid(x, ok & np.isfinite(x), sfreq_hz=fs, cutoff_hz=2.0, edge_s=0.5)[0]  # noqa: E731
+        D_al = smooth(aligned["D"], valid)
+        center = float(aligned[TIME_COLUMN][int(np.nanargmax(np.abs(D_al)))]) if np.isfinite(D_al).any() else 0.0
+        figs["alignment"] = figures.alignment(
+            {"t_D": wheel[TIME_COLUMN], "D": smooth(D_raw, ok_raw),
+             "t_roll": post[TIME_COLUMN], "roll": smooth(roll_raw, np.ones(roll_raw.size, dtype=bool))},
+            {"t_D": aligned[TIME_COLUMN], "D": D_al, "t_roll": aligned[TIME_COLUMN],
+             "roll": smooth(aligned["roll_deg"], valid)}, center_s=center)
+
+    filt, _ = _optional_table(root / "filter" / "filtered.parquet",
+                             [TIME_COLUMN, "valid", "roll_deg", "lateral_m", "D", "QP_lee", "QP_wind"])
+    if filt is not None:
+        ok = filt["valid"].astype(bool)
+        series = {"roll": np.where(ok, filt["roll_deg"], np.nan), "lateral": np.where(ok, filt["lateral_m"], np.nan),
+                  "D": np.where(ok, filt["D"], np.nan)}
+        if "QP_lee" in filt:
+            series["QP"] = np.where(ok, np.fmax(np.abs(filt["QP_lee"]), np.abs(filt.get("QP_wind", filt["QP_lee"]))),
+                                    np.nan)
+        figs["time_histories"] = figures.time_histories(filt[TIME_COLUMN], series, limit_D=limits["D"],
+                                                        limit_QP=limits["derailment"])
+
+    amp, amp_meta = _optional_table(root / "spectrum" / "amplitude.parquet")
+    if amp is not None:
+        freq = amp.pop("freq_hz")
+        dominant = {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()}
+        figs["spectra"] = figures.spectra(freq, amp, dominant, amp_meta.get("units", {}))
+
+    pred, _ = _optional_table(root / "fit" / "predicted.parquet", [TIME_COLUMN, "valid", "D", *MODEL_ORDER])
+    if pred is not None:
+        ok = pred["valid"].astype(bool)
+        D = np.where(ok, pred["D"], np.nan)
+        models = {k: np.where(ok, pred[k], np.nan) for k in MODEL_ORDER if k in pred}
+        figs["fit_overlay"] = figures.fit_overlay(pred[TIME_COLUMN], D, models)
+        if "D3" in models:
+            figs["scatter"] = figures.scatter_and_residuals(pred[TIME_COLUMN], D, models["D3"])
+    if results.get("peaks") and fitted:
+        figs["cerr"] = figures.cerr_bars(results["peaks"], fitted)
+    return figs
+
+
+def _status(status: str) -> Cell:
+    return Cell(status, "ok" if status == "ok" else "failed")
+
+
+def figure_or_note(image: Image | None, caption: str) -> Figure | Paragraph:
+    return Figure(image, caption) if image is not None else Paragraph(NOT_AVAILABLE, note=True)
+
+
+def _summary_section(r: dict, run: dict) -> Section:
+    sources = ", ".join(f"{name} ({fmt})" for name, fmt in (run.get("sources") or {}).items())
+    rows = [cells(Cell("run", "head"), run["run_id"], Cell("status", "head"), _status(r["status"])),
+            cells(Cell("vehicle", "head"), run.get("vehicle") or "–", Cell("sources", "head"), sources)]
+    d3 = (r.get("fits") or {}).get("D3")
+    if d3:
+        rows.append([Cell("D3 fit", "head"), Cell(f"C = {num(d3['C_per_deg'])} /deg, E = {num(d3['E_per_m'])} /m, "
+                                                  f"j = {num(d3['j'])}, R² = {num(d3['r2'])}", span=3)])
+    if r.get("safety"):
+        rows.append(cells(Cell("peak |D|", "head"), num(r["safety"]["D_max"]), Cell("exceedances", "head"),
+                          str(len(r["safety"]["exceedances"]))))
+    blocks: list = [Table(rows)]
+    if r.get("errors"):
+        blocks += [Heading("Errors"), Items([(e["stage"], e["message"]) for e in r["errors"]], warnings=True)]
+    blocks.append(Heading("Warnings"))
+    blocks.append(Items([("", w) for w in r["warnings"]], warnings=True) if r.get("warnings")
+                  else Paragraph("None.", note=True))
+    if r.get("notes"):
+        blocks += [Heading("Notes"), Items([("", n) for n in r["notes"]])]
+    return Section("summary", "Summary", blocks)
+
+
+def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
+    rows = []
+    for name, q in quality["sources"].items():
+        tb = q["timebase"]
+        rows.append(cells(name, q["file"], Cell(str(tb["n_samples"]), "num"), Cell(num(tb["rate_hz"], 6), "num"),
+                          Cell(f"{tb['rate_deviation'] * 100:+.3f} %", "num"), Cell(str(len(tb["gaps"])), "num"),
+                          Cell(str(tb["missing_samples"]), "num")))
+    blocks: list = [Table(rows, ["source", "file", "samples", "measured rate (Hz)", "deviation", "gaps",
+                                 "missing samples"])]
+    if r.get("sync"):
+        s, qs = r["sync"], quality["sync"]
+        spikes = sum((qs.get("spikes_removed") or {}).values())
+        blocks.append(Table([cells(s["method"], *numeric(
+            num(s["offset_s"], 7), num(s["drift_ppm"], 4), num(s["quality"], 3), num(s.get("physical_lag_s"), 3),
+            str(spikes), f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],
+            ["sync method", "offset (s)", "drift (ppm)", "quality", "physical lag of D (s)", "spikes removed",
+             "invalid grid samples"]))
+        blocks.append(Paragraph("t_wheelset = offset + (1 + drift·10⁻⁶)·t_posture. A negative physical lag means "
+                                "D leads the posture.", note=True))
+    blocks.append(figure_or_note(figs["alignment"], "D and roll, each low-passed at 2 Hz and normalised, around the "
+                                 "largest |D|: on their own clocks, then after sync."))
+    return Section("quality", "Data quality", blocks)
+
+
+def _spectra_section(r: dict, figs: dict) -> Section:
+    blocks: list = []
+    if r.get("spectra"):
+        rows = []
+        for name, s in r["spectra"].items():
+            if s:
+                rows.append(cells(name, *numeric(
+                    num(s["dominant_hz"], 4), num(s["amplitude"], 3), num(s["resolution_hz"], 3)),
+                    ", ".join(num(p["freq_hz"], 3) for p in s["next_peaks"])))
+            else:
+                rows.append([Cell(name), Cell("no peak in the band", span=4)])
+        blocks.append(Table(rows, ["signal", "dominant (Hz)", "amplitude", "resolution (Hz)", "next peaks (Hz)"]))
+    blocks.append(figure_or_note(figs["spectra"], "Single-sided amplitude spectra (Hann window, mean and trend "
+                                 "removed); dotted: the dominant frequency."))
+    return Section("spectra", "Spectra", blocks)
+
+
+def _fit_section(r: dict, models: list[str], figs: dict) -> Section:
+    blocks: list = []
+    if r.get("fits"):
+        coef_rows, model_rows = [], []
+        for m in models:
+            f = r["fits"][m]
+            for k in f["ci95"]:
+                coef_rows.append(cells(m, k, *numeric(
+                    num(f[k], 5), interval(f["ci95"][k]), num(f["n_eff"][k], 4), interval(f["ci95_ols"][k]))))
+            model_rows.append(cells(m, *numeric(
+                num(f["r2"], 5), num(f["rmse"], 3), str(f["n"]), num(f["n_eff_residual"], 4), str(f["hac_maxlags"]))))
+        blocks.append(Table(coef_rows, ["model", "coefficient", "estimate", "95 % interval (HAC, t)", "effective n",
+                                        "95 % interval (OLS)"]))
+        blocks.append(Table(model_rows, ["model", "R²", "RMSE", "n", "effective n of the residual", "HAC lag"]))
+    else:
+        blocks.append(Paragraph("No model was fitted.", note=True))
+    blocks.append(figure_or_note(figs["fit_overlay"], "Measured D with D1, D2 and D3: the whole run, and 10 s around "
+                                 "the largest |D|."))
+    blocks.append(figure_or_note(figs["scatter"], "Left: measured D against D3. Right: the residual D − D3 against "
+                                 "time."))
+    return Section("fit", "Fit", blocks)
+
+
+def _peaks_section(r: dict, models: list[str], figs: dict) -> Section:
+    blocks: list = []
+    if r.get("peaks"):
+        header = ["peak", "time (s)", "D"] + [h for m in models for h in (m, f"CerrD {m}")]
+        rows = [cells(f"P{i}", *numeric(
+            num(p["time_s"], 6), num(p["D"], 4), *[x for m in models for x in (num(p.get(m), 4),
+                                                                            num(p.get(f"cerr_{m}"), 3))]))
+                for i, p in enumerate(r["peaks"], 1)]
+        blocks.append(Table(rows, header))
+    blocks.append(figure_or_note(figs["cerr"], "Error coefficient CerrD = (Dᵢ − D)/D at the peaks (Eq. 31)."))
+    return Section("peaks", "Peaks", blocks)
+
+
+def _analytic_section(r: dict, models: list[str]) -> Section:
+    a = r.get("analytic")
+    if not a:
+        return Section("analytic", "Analytic and fitted coefficients",
+                       [Paragraph("The vehicle could not be resolved: no analytic coefficients.", note=True)])
+    rows = [cells(k, Cell(num(a[k], 4), "num"),
+                  *[Cell(num(r["fits"][m][k], 4) if k in r["fits"][m] else "–", "num") for m in models])
+            for k in ("C_per_deg", "E_per_m", "H_per_ms2", "I_per_ms2")]
+    return Section("analytic", "Analytic and fitted coefficients", [
+        Table(rows, ["coefficient", "analytic (vehicle file)", *[f"fitted {m}" for m in models]]),
+        Paragraph("Analytic H and I follow the paper's Eq. (18) sign convention; fitted values come out with the "
+                  f"opposite sign (docs/model.md). P_st = {num(a.get('P_st_N'), 5)} N.", note=True)])
+
+
+def _safety_section(r: dict, limits: dict) -> Section:
+    s = r.get("safety")
+    if not s:
+        return Section("safety", "Safety", [Paragraph(NOT_AVAILABLE, note=True)])
+    head = lambda t: Cell(t, "head")  # noqa: E731
+    blocks: list = [Table([
+        [head("D_max"), Cell(num(s["D_max"], 4), "num"), head("limit"), Cell(num(limits["D"]), "num")],
+        [head("derailment_max (Q/P)"), Cell(num(s["derailment_max"], 4), "num"), head("limit"),
+         Cell(num(limits["derailment"]), "num")],
+        [head("unloading_max"), Cell(num(s["unloading_max"], 4), "num"), head("limit"),
+         Cell(num(limits["unloading"]), "num")]])]
+    if s["exceedances"]:
+        rows = [cells(str(e["index"]), *numeric(
+            num(e["start_s"], 6), num(e["end_s"], 6), num(e["end_s"] - e["start_s"], 3), num(e["max"], 4),
+            num(e["position_m"] / 1000, 7) if "position_m" in e else "–")) for e in s["exceedances"]]
+        blocks.append(Table(rows, ["index", "start (s)", "end (s)", "duration (s)", "extreme", "position (km)"]))
+    else:
+        blocks.append(Paragraph("No exceedance of any limit.", note=True))
+    return Section("safety", "Safety", blocks)
+
+
+def _provenance_section(r: dict, stages: list[dict]) -> Section:
+    prov = r.get("provenance") or {}
+    libraries = [[Cell("fieldtest", "head"), Cell(prov.get("fieldtest_version", "–"))]]
+    libraries += [[Cell(name, "head"), Cell(str(v))] for name, v in (prov.get("libraries") or {}).items()]
+    return Section("provenance", "Provenance", [
+        Table(libraries),
+        Heading("Input files"),
+        Table([cells(f, Cell(h, "pre")) for f, h in (prov.get("inputs") or {}).items()], ["file", "sha256"]),
+        Heading("Stages"),
+        Table([cells(s["name"], Cell(str(s["version"]), "num"), Cell(json.dumps(s["params"], indent=1), "pre"))
+               for s in stages], ["stage", "version", "parameters"]),
+    ])
+
+
+def run_document(root: Path) -> Document:
+    """The run report of the run whose outputs are in ``root``."""
+    r = {"status": "failed", "errors": [], "warnings": [], "notes": [], "sync": None, "spectra": {}, "fits": {},
+         "analytic": None, "peaks": [], "safety": None, "provenance": {}, **(read_json(root / "results.json") or {})}
+    ingest, sync_s = _summary(root, "ingest"), _summary(root, "sync")
+    run = {"run_id": r.get("run_id", root.name), "description": "", "vehicle": None, "train_speed_kmh": None,
+           "leeward_side": "right", "sources": {}, **ingest.get("results", {}).get("run", {})}
+    limits = (r.get("safety") or {}).get("limits", {"D": 0.8, "derailment": 0.8, "unloading": 0.65})
+    models = [m for m in MODEL_ORDER if m in (r.get("fits") or {})]
+    figs = _figures(root, r, run.get("leeward_side", "right"), limits, models)
+    quality = {"sources": ingest.get("results", {}).get("quality", {}),
+               "sync": sync_s.get("results", {}).get("quality", {})}
+    stages = [{"name": st, "version": s.get("version"), "params": s.get("params", {})}
+              for st in ("ingest", "sync", "filter", "spectrum", "fit") if (s := _summary(root, st))]
+    return Document(
+        title=f"Crosswind field test — run {run['run_id']}",
+        meta=[run.get("description") or "no description",
+              f"vehicle {run.get('vehicle') or '–'} · nominal speed {num(run.get('train_speed_kmh'))} km/h · "
+              f"leeward side {run.get('leeward_side')}"],
+        status=r["status"],
+        sections=[
+            _summary_section(r, run),
+            _quality_section(r, quality, figs),
+            Section("histories", "Time histories", [figure_or_note(
+                figs["time_histories"], f"Low-passed roll, lateral, D with the ±{num(limits['D'])} limit, and the "
+                "larger Q/P of the two wheels where logged.")]),
+            _spectra_section(r, figs),
+            _fit_section(r, models, figs),
+            _peaks_section(r, models, figs),
+            _analytic_section(r, models),
+            _safety_section(r, limits),
+            _provenance_section(r, stages),
+        ],
+        generated=now(), version=__version__)
