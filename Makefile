@@ -31,12 +31,15 @@ test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
-## (notebook, CSV floor, PDF, --jobs 2), and ingest of every format beside the commit before
-## the readers package (BENCH_BASELINE)
+## (notebook, CSV floor, PDF, --jobs 2), every results.json number against the commit before
+## the speed work (NUMBERS_BASELINE), and ingest of every format beside the commit before the
+## readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
+NUMBERS_BASELINE ?= 5c78a4c
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf
+	$(BIN)/python bench/same_numbers.py --baseline $(NUMBERS_BASELINE)
 	$(BIN)/python bench/bench_ingest.py --baseline $(BENCH_BASELINE)
 
 ## make bench-runner: warm re-run and --jobs 2 against a cold --jobs 1 run

@@ -16,9 +16,11 @@ import os
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _baseline import baseline_src  # noqa: E402
 
 TIME_INGEST = """
 import sys, time
@@ -56,16 +58,6 @@ def _catman(csv_run: Path, target: Path) -> Path:
     return target
 
 
-def _baseline_src(rev: str, root: Path) -> Path:
-    """The ``src`` tree of an earlier commit, unpacked with git archive (the repository is not touched)."""
-    repo = Path(__file__).resolve().parent.parent
-    archive = root / "baseline.tar"
-    subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", "-o", str(archive), rev, "src"], check=True)
-    with tarfile.open(archive) as tar:
-        tar.extractall(root / "baseline", filter="data")
-    return root / "baseline" / "src"
-
-
 def _time(run: Path, out: Path, src: Path | None) -> float:
     env = dict(os.environ)
     if src is not None:
@@ -91,7 +83,7 @@ def main() -> None:
                        artefacts={"pulse": True, "gaps": 40, "spikes": 40})
         runs = {fmt: simulate_to(scn, root / fmt, fmt=fmt) for fmt in ("csv", "parquet", "tdms", "mdf4")}
         runs["catman"] = _catman(runs["csv"], root / "catman" / "HOUR")
-        baseline = _baseline_src(args.baseline, root) if args.baseline else None
+        baseline = baseline_src(args.baseline, root) if args.baseline else None
         old_has_units_row = baseline is not None and "units_row" in (baseline / "fieldtest/io/runconfig.py").read_text()
         rows = []
         for fmt, run in runs.items():

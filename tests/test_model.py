@@ -82,6 +82,23 @@ def test_effective_n_per_coefficient_matches_the_variance_inflation():
     assert np.median(got) == pytest.approx(theory, rel=0.25)
 
 
+@pytest.mark.parametrize("maxlags", [1, 37, 400])
+def test_the_fft_hac_covariance_is_statsmodels_newey_west(maxlags):
+    """The FFT cross-products give statsmodels' S_hac_simple, off-diagonal terms included."""
+    import statsmodels.api as sm
+    from statsmodels.stats.sandwich_covariance import S_hac_simple
+
+    from fieldtest.core.regression import hac_sigma
+
+    rng = np.random.default_rng(7)
+    n = 30_000
+    X = sm.add_constant(np.column_stack([_ar1(n, 0.99, rng), 0.02 * _ar1(n, 0.95, rng), rng.standard_normal(n)]))
+    y = X @ [0.01, 0.13, 1.8, -0.2] + 0.05 * _ar1(n, 0.98, rng)
+    scores = X * sm.OLS(y, X).fit().resid[:, None]
+    want = S_hac_simple(scores, nlags=maxlags)
+    np.testing.assert_allclose(hac_sigma(scores, maxlags), want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+
+
 def test_hac_intervals_cover_and_ols_ones_do_not():
     """Autocorrelated regressors and errors: the HAC interval is honest, the OLS one too narrow."""
     rng = np.random.default_rng(1)

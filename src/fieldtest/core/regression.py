@@ -85,6 +85,29 @@ def andrews_lag(X: np.ndarray, residuals: np.ndarray) -> int:
     return int(np.clip(np.ceil(bandwidth), 1, max(1, n // 4)))
 
 
+def hac_sigma(scores: np.ndarray, maxlags: int) -> np.ndarray:
+    """Newey–West's long-run covariance of ``scores`` (n × k): Bartlett weights up to ``maxlags``.
+
+    ``Γ₀ + Σ_l w_l (Γ_l + Γ_lᵀ)`` with ``Γ_l = Σ_t u_{t+l} u_tᵀ`` and ``w_l = 1 − l/(L+1)``, as
+    statsmodels' ``S_hac_simple``; the lagged cross-products come from FFT cross-correlations
+    (one per pair of columns, both signs of the lag at once), so the cost is ``k² n log n``
+    instead of ``k² n L``: an hour at 260 Hz takes hundreds of lags.
+    """
+    from scipy import fft
+
+    n, k = scores.shape
+    nfft = fft.next_fast_len(n + maxlags, real=True)
+    spectra = fft.rfft(scores, n=nfft, axis=0)
+    w = 1.0 - np.arange(1, maxlags + 1) / (maxlags + 1)
+    sigma = np.empty((k, k))
+    for i in range(k):
+        for j in range(i, k):
+            c = fft.irfft(spectra[:, i] * np.conj(spectra[:, j]), n=nfft)
+            # c[l] = Σ u_i[t+l] u_j[t]; c[-l] = Σ u_j[t+l] u_i[t]
+            sigma[i, j] = sigma[j, i] = c[0] + float(np.dot(w, c[1:maxlags + 1] + c[:-maxlags - 1:-1]))
+    return sigma
+
+
 def effective_n(residuals: np.ndarray, maxlags: int) -> float:
     """``n / (1 + 2 Σ w_k ρ_k)`` with Bartlett weights ``w_k = 1 − k/(L+1)`` up to lag L."""
     n = residuals.size
@@ -123,15 +146,17 @@ def fit_model(spec: ModelSpec, columns: dict[str, np.ndarray], D: np.ndarray) ->
             raise SignalError(f"{spec.name}: regressor {name} is constant (a dead channel?)")
     ols = sm.OLS(y, X).fit()
     lag = andrews_lag(X, ols.resid)
-    hac = sm.OLS(y, X).fit(cov_type="HAC", cov_kwds={"maxlags": lag, "use_correction": True})
+    # the HAC sandwich with statsmodels' small-sample correction n/(n−k)
+    bread = np.asarray(ols.normalized_cov_params)
+    cov = bread @ hac_sigma(X * ols.resid[:, None], lag) @ bread * (y.size / (y.size - k))
     names = spec.names
     from scipy import stats
 
-    se_hac = np.asarray(hac.bse, dtype=float)
+    se_hac = np.sqrt(np.diag(cov))
     # each coefficient's effective n: the sample count that would give OLS its HAC variance
     n_eff = np.clip(y.size * (np.asarray(ols.bse) / se_hac) ** 2, 1.0, float(y.size))
     t = stats.t.isf(0.025, np.maximum(n_eff - k, 1.0))
-    params = np.asarray(hac.params, dtype=float)
+    params = np.asarray(ols.params, dtype=float)
     ci_ols = ols.conf_int(0.05)
     return Fit(
         model=spec.name,
