@@ -1,7 +1,9 @@
 """Runner benchmarks: a warm re-run against the cold run, and --jobs 2 against --jobs 1.
 
-Run with ``make bench-runner``. Uses an 8-run simulated campaign (60 s runs at 260 Hz).
-Each timing is the median of REPEATS; the machine is shared, so read ratios, not seconds.
+Run with ``make bench-runner``. Uses an 8-run simulated campaign (60 s runs at 260 Hz). Each
+timing is the whole ``fieldtest run`` command in a fresh process, as a user starts it
+(imports and pool start-up included); --jobs 1 and --jobs 2 alternate, and each figure is
+the median of REPEATS. The machine is shared, so read ratios, not seconds.
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _timing import median_time  # noqa: E402
 
-from fieldtest.runner.run import process_campaign
+import os
+import statistics
+import subprocess
+import time
+
 from fieldtest.runner.simulate import simulate_to
 from fieldtest.sim.scenario import Scenario
-from fieldtest.stages.params import Params, ReportParams
 
 
 
@@ -30,7 +35,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--pdf", action="store_true", help="include the PDF reports")
     args = parser.parse_args()
-    params = Params(report=ReportParams(pdf=args.pdf))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent / "src")}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         for i in range(args.runs):
@@ -38,19 +43,25 @@ def main() -> None:
                                  artefacts={"pulse": True}), root / "raw", fmt="csv")
         out = root / "out"
 
-        def cold(jobs: int):
-            def go():
+        def command(jobs: int, *, cold: bool = True) -> float:
+            if cold:
                 shutil.rmtree(out, ignore_errors=True)
-                process_campaign(root / "raw", out, params=params, jobs=jobs)
-            return go
+            cmd = [sys.executable, "-m", "fieldtest", "run", str(root / "raw"), "--out", str(out), "--jobs", str(jobs),
+                   "--json", *([] if args.pdf else ["--set", "report.pdf=false"])]
+            t = time.perf_counter()
+            subprocess.run(cmd, env=env, check=True, capture_output=True)
+            return time.perf_counter() - t
 
-        t1 = median_time(cold(1), args.repeats)
-        t2 = median_time(cold(2), args.repeats)
-        warm = median_time(lambda: process_campaign(root / "raw", out, params=params), args.repeats)
+        times: dict[int, list[float]] = {1: [], 2: []}
+        for _ in range(args.repeats):
+            for jobs in (1, 2):
+                times[jobs].append(command(jobs))
+        warm = median_time(lambda: command(1, cold=False), args.repeats)
+    t1, t2 = statistics.median(times[1]), statistics.median(times[2])
     print(f"{args.runs} runs of {args.duration_s:g} s, reports {'with' if args.pdf else 'without'} PDF, "
           f"median of {args.repeats}")
-    print(f"cold run, --jobs 1     {t1:8.2f} s")
-    print(f"cold run, --jobs 2     {t2:8.2f} s   speed-up {t1 / t2:.2f}x")
+    print(f"cold run, --jobs 1     {t1:8.2f} s   ({min(times[1]):.2f}–{max(times[1]):.2f})")
+    print(f"cold run, --jobs 2     {t2:8.2f} s   ({min(times[2]):.2f}–{max(times[2]):.2f})   speed-up {t1 / t2:.2f}x")
     print(f"warm re-run, unchanged {warm:8.2f} s   {warm / t1:.1%} of the cold run")
 
 

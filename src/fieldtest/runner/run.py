@@ -19,6 +19,7 @@ from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
 from fieldtest.io.store import RunStore, dumps_json, remove_temporaries, write_bytes, write_json
 from fieldtest.io.vehicles import search_path
+from fieldtest.runner import pool
 from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
@@ -329,64 +330,12 @@ def _run_id_or_folder(run_dir: Path) -> str:
         return run_dir.name
 
 
-def _executor(jobs: int, scheduler: str | None):
-    """A concurrent.futures executor: a process pool, or a Dask cluster's executor."""
-    if scheduler:
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError as exc:
-            raise ConfigError("--scheduler needs Dask: pip install 'fieldtest[dask]'") from exc
-        if scheduler == "local":
-            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-            client = Client(cluster)
-            return client.get_executor(), lambda: (client.close(), cluster.close())
-        client = Client(scheduler)
-        return client.get_executor(), client.close
-    import multiprocessing
-    import sys
-    from concurrent.futures import ProcessPoolExecutor
-
-    # The pool's semaphores are registered with multiprocessing's resource tracker, a process
-    # that outlives a SIGKILLed parent, frees them, and then warns that it had to. It is started
-    # with this process's -W options: the freeing stays, the warning goes.
-    quiet = "ignore:resource_tracker:UserWarning"
-    if quiet not in sys.warnoptions:
-        sys.warnoptions.append(quiet)
-
-    # spawn, not fork: polars and pyarrow run thread pools, and a forked child can inherit a held lock
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_die_with_parent, initargs=(os.getpid(),))
-
-    def close(*, interrupted: bool = False) -> None:
-        if interrupted:  # Ctrl-C or SIGTERM: stop the workers now, not after their current runs
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
-        else:
-            pool.shutdown()
-
-    return pool, close
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """In each pool worker: exit as soon as the process that started it is gone (even SIGKILLed)."""
-    import threading
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="fieldtest-parent-watch", daemon=True).start()
-
-
 def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict) -> list[Path]:
     """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed."""
     from concurrent.futures.process import BrokenProcessPool
 
     lost = []
-    executor, close = _executor(jobs, scheduler)
+    executor, close = pool.executor(jobs, scheduler)
     interrupted = False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
