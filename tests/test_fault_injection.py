@@ -25,6 +25,8 @@ from pathlib import Path
 import pytest
 from synth import write_simple_run
 
+from fieldtest.runner.run import process_campaign
+
 HOOK = '''
 import os, signal
 _at = os.environ.get("FIELDTEST_KILL_AT")
@@ -61,7 +63,7 @@ def campaign(tmp_path_factory):
     root = tmp_path_factory.mktemp("faults")
     raw = root / "raw"
     for i in range(2):
-        write_simple_run(raw / f"R{i}", duration_s=8.0, seed=i)
+        write_simple_run(raw / f"R{i}", duration_s=5.0, seed=i)
     hook = root / "hook"
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(HOOK)
@@ -69,9 +71,8 @@ def campaign(tmp_path_factory):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(hook), str(src)])}
     for name in ("FIELDTEST_KILL_AT", "FIELDTEST_KILL_COMMAND"):
         env.pop(name, None)
-    reference = root / "reference"
-    done = _fieldtest(raw, reference, 1, env)
-    assert done.returncode == 0, done.stderr
+    reference = root / "reference"  # in this process: it has the imports already
+    assert all(o.ok for o in process_campaign(raw, reference))
     return raw, env, reference
 
 

@@ -37,3 +37,12 @@ def test_agreeing_runs_agree_and_differing_runs_do_not():
 def test_one_run_keeps_its_own_interval():
     res = pool(np.array([0.13]), np.array([0.01]))
     assert res["ci95"] == pytest.approx([0.13 - 0.0196, 0.13 + 0.0196], abs=1e-4) and res["agree"] is None
+
+
+def test_runs_that_agree_exactly_pool_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # statsmodels' I² divides by Q = 0 here
+        got = pool(np.array([0.125, 0.125]), np.array([2.0**-14, 2.0**-14]))
+    assert got["i2"] == 0.0 and got["tau2"] == 0.0 and got["estimate"] == 0.125

@@ -33,7 +33,8 @@ def pool(effects: np.ndarray, se: np.ndarray) -> dict:
     from scipy import stats
     from statsmodels.stats.meta_analysis import combine_effects
 
-    res = combine_effects(effects, var, method_re="iterated")
+    with np.errstate(divide="ignore"):  # runs that agree exactly: Q = 0 and I² = 1 − 1/0, clipped to 0 below
+        res = combine_effects(effects, var, method_re="iterated")
     sd = max(float(np.sqrt(res.var_hksj_re)), float(res.sd_eff_w_re))
     half = float(stats.t.isf(0.025, effects.size - 1)) * sd
     test = res.test_homogeneity()
