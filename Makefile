@@ -6,7 +6,7 @@ RAW    ?= data/raw/sample
 OUT    ?= reports/sample
 CONFIG ?= configs/campaigns/sample.toml
 
-.PHONY: run test bench bench-runner bench-memory bench-coverage sample clean
+.PHONY: run test bench bench-runner bench-memory bench-monitor bench-coverage sample clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,10 @@ bench-runner: $(VENV)/.installed-test
 ## make bench-memory: peak memory of ingest on one- and eight-hour CSV logs
 bench-memory: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_memory.py
+
+## make bench-monitor: the live monitor on a simulated 24-hour log: speed and memory
+bench-monitor: $(VENV)/.installed-test
+	$(BIN)/python bench/bench_monitor.py --hours 24
 
 ## make bench-coverage: coverage of the C/E, pooled and prediction intervals on simulated runs
 bench-coverage: $(VENV)/.installed-test

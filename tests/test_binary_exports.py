@@ -41,7 +41,7 @@ def _check(tables, *, start=UTC_START, n=T.size, time_atol=1e-6):
 
 
 def _tdms(path: Path, groups: dict[str, list]) -> None:
-    from nptdms import ChannelObject, GroupObject, TdmsWriter
+    from nptdms import GroupObject, TdmsWriter
 
     with TdmsWriter(path) as writer:
         writer.write_segment([obj for name, channels in groups.items()

@@ -239,6 +239,7 @@ def main() -> None:
 from fieldtest.cli import batch as _batch  # noqa: E402,F401
 from fieldtest.cli import info as _info  # noqa: E402,F401
 from fieldtest.cli import model as _model  # noqa: E402,F401
+from fieldtest.cli import monitor as _monitor  # noqa: E402,F401
 from fieldtest.cli import report as _report  # noqa: E402,F401
 from fieldtest.cli import sim as _sim  # noqa: E402,F401
 from fieldtest.cli import verify as _verify  # noqa: E402,F401

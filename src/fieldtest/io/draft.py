@@ -54,7 +54,7 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
         raise IngestError("holds no file with a posture log (roll and lateral) that fieldtest can map",
                           file=str(run_dir), hint="Name the columns in run.toml by hand (docs/run-toml.md).")
     todo = []
-    lines = [f"# run.toml drafted by `fieldtest init` from the files in this folder.",
+    lines = ["# run.toml drafted by `fieldtest init` from the files in this folder.",
              "# Lines marked CHECK are guesses; docs/run-toml.md explains every key.",
              "",
              'leeward_side = "right"  # CHECK: the side the crosswind blows toward, "right" or "left"',

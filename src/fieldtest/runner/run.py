@@ -6,7 +6,6 @@ One bad run never stops the others: every problem with a run ends up in its resu
 from __future__ import annotations
 
 import json
-import os
 import time
 import traceback
 from collections.abc import Callable

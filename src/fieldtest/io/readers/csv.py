@@ -189,7 +189,6 @@ def _time_kind(cell: str, spec: SourceSpec) -> str:
 
 def _stamps(col, spec: SourceSpec, kind: str, *, strict: bool = True):
     """The polars expression parsing date-time cells (``time_format`` in Python's strftime spelling)."""
-    import polars as pl
 
     fmt = spec.time_format
     cells = col.str.strip_chars()

@@ -1,0 +1,297 @@
+"""Following a posture log while the logger writes it: a growing file, a folder of rolling files, stdin.
+
+Every follower only reads. Each :meth:`poll` returns the complete lines written since the
+last one; a partial last line waits in a buffer until its newline arrives. A file that
+shrinks was truncated (read again from its start); a path whose inode changes was rotated
+(the old file is read to its end, then the new one from its start); in a folder, the files
+are taken in name order, each read to its end before the next. :class:`LineParser` turns the
+lines into samples with the run.toml source section's dialect (delimiter, decimal comma,
+``skip_rows``, comment lines, a units row, ``time_unit``, scale, offset, units), and
+recognises a header line wherever it appears: each rolling file starts with one, and so does
+a logger that restarts into the same file.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import select
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fieldtest.errors import ConfigError, IngestError
+from fieldtest.io.runconfig import SourceSpec
+from fieldtest.io.units import signal_conversion
+
+_TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+
+
+@dataclass
+class Poll:
+    lines: list[str]
+    notes: list[str] = field(default_factory=list)  # "rotated", "truncated", "next file …"
+    new_file: bool = False  # the lines start at a file's beginning (skip_rows applies)
+
+
+def head_lines(path: Path, n: int = 200) -> list[str]:
+    """The first ``n`` complete lines of ``path``: where its header is, for a follower that starts at the end."""
+    with path.open("rb") as fh:
+        lines = fh.read(1 << 16).split(b"\n")[:-1][:n]
+    return [line.decode("utf-8", errors="replace").rstrip("\r") for line in lines]
+
+
+class _Tail:
+    """One file, read from a position; the partial last line is held back."""
+
+    def __init__(self, path: Path, *, from_start: bool) -> None:
+        self.path = path
+        self.fh = path.open("rb")
+        self.inode = os.fstat(self.fh.fileno()).st_ino
+        if not from_start:
+            self.fh.seek(0, os.SEEK_END)
+        self.buffer = b""
+        self.at_start = from_start or self.fh.tell() == 0
+
+    def read(self) -> list[str]:
+        data = self.fh.read()
+        if not data:
+            return []
+        self.buffer += data
+        *complete, self.buffer = self.buffer.split(b"\n")
+        return [line.decode("utf-8", errors="replace").rstrip("\r") for line in complete]
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class FileFollower:
+    """A growing file at ``path``; by default from its current end (``from_start`` reads it all)."""
+
+    def __init__(self, path: Path, *, from_start: bool = False) -> None:
+        if not path.is_file():
+            raise IngestError("is not a file the monitor can follow", file=str(path))
+        self.path = path
+        self.tail = _Tail(path, from_start=from_start)
+
+    def head(self) -> list[str]:
+        """The lines before the follower's position that hold the header (empty when it starts at the top)."""
+        return [] if self.tail.at_start else head_lines(self.path)
+
+    def poll(self) -> Poll:
+        poll = Poll(self.tail.read(), new_file=self.tail.at_start)
+        self.tail.at_start = False
+        try:
+            st = self.path.stat()
+        except FileNotFoundError:
+            return poll  # between the logger's rename and its new file
+        if st.st_ino != self.tail.inode:
+            poll.lines += self.tail.read()
+            self.tail.close()
+            self.tail = _Tail(self.path, from_start=True)
+            poll.notes.append("rotated")
+        elif st.st_size < self.tail.fh.tell():
+            self.tail.fh.seek(0)
+            self.tail.buffer = b""
+            poll.notes.append("truncated")
+        return poll
+
+    def close(self) -> None:
+        self.tail.close()
+
+
+class FolderFollower:
+    """The rolling files a logger drops into ``folder`` (matching ``pattern``), in name order."""
+
+    def __init__(self, folder: Path, pattern: str = "*", *, from_start: bool = False) -> None:
+        self.folder, self.pattern = folder, pattern
+        files = self._files()
+        if not files:
+            self.current = None
+        else:
+            first = files[0] if from_start else files[-1]
+            self.current = _Tail(first, from_start=from_start)
+
+    def _files(self) -> list[Path]:
+        return sorted(p for p in self.folder.glob(self.pattern) if p.is_file())
+
+    def head(self) -> list[str]:
+        return [] if self.current is None or self.current.at_start else head_lines(self.current.path)
+
+    def poll(self) -> Poll:
+        poll = Poll([])
+        if self.current is None:
+            files = self._files()
+            if not files:
+                return poll
+            self.current = _Tail(files[0], from_start=True)
+        poll.new_file = self.current.at_start
+        self.current.at_start = False
+        poll.lines += self.current.read()
+        later = [p for p in self._files() if p.name > self.current.path.name]
+        if later:  # the logger moved on: finish this file, then start the next
+            poll.lines += self.current.read()
+            if self.current.buffer:
+                poll.lines.append(self.current.buffer.decode("utf-8", errors="replace"))
+            self.current.close()
+            self.current = _Tail(later[0], from_start=True)
+            poll.notes.append(f"next file {later[0].name}")
+        return poll
+
+    def close(self) -> None:
+        if self.current is not None:
+            self.current.close()
+
+
+@dataclass
+class Samples:
+    """What one poll of a feed gives: samples in internal units, lines that were not samples, notes."""
+
+    t: np.ndarray
+    columns: dict[str, np.ndarray]
+    bad_lines: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+class LogFeed:
+    """A follower and its parser: the samples the logger wrote since the last poll."""
+
+    def __init__(self, follower, parser: LineParser) -> None:
+        self.follower, self.parser = follower, parser
+        head = follower.head()
+        if head:  # the follower starts at the end: the header is above it
+            parser.feed(Poll(head, new_file=True))
+        self.start = parser.start
+
+    def poll(self) -> Samples:
+        poll = self.follower.poll()
+        t, cols, bad = self.parser.feed(poll)
+        return Samples(t, cols, bad, poll.notes)
+
+    @property
+    def done(self) -> bool:
+        return getattr(self.follower, "closed", False)
+
+    def close(self) -> None:
+        self.follower.close()
+
+
+class StdinFollower:
+    """Lines on standard input, read without blocking."""
+
+    def __init__(self) -> None:
+        self.buffer = b""
+        self.first = True
+        self.closed = False
+
+    def poll(self) -> Poll:
+        fd = sys.stdin.fileno()
+        data = b""
+        while select.select([fd], [], [], 0)[0]:
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                self.closed = True
+                break
+            data += chunk
+        self.buffer += data
+        *complete, self.buffer = self.buffer.split(b"\n")
+        poll = Poll([c.decode("utf-8", errors="replace").rstrip("\r") for c in complete], new_file=self.first)
+        self.first = self.first and not complete
+        return poll
+
+    def head(self) -> list[str]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+class LineParser:
+    """CSV lines of a posture log into ``(t, {signal: values})``, in internal units."""
+
+    def __init__(self, spec: SourceSpec, *, file: str, signals: tuple[str, ...] = ("roll", "lateral")) -> None:
+        if spec.format != "csv":
+            raise ConfigError(f"the monitor follows CSV and text logs; this source is {spec.format}", file=file,
+                              hint="Set format = 'csv' in [sources.posture] for a text log.")
+        if spec.time is None:
+            raise ConfigError("the posture source has no 'time' column", file=file,
+                              hint="Set time in [sources.posture].")
+        missing = [s for s in signals if s not in spec.channels]
+        if missing:
+            raise ConfigError(f"the posture source maps no {', '.join(missing)}", file=file,
+                              hint="Add them under [sources.posture.channels].")
+        self.spec, self.file, self.signals = spec, file, signals
+        self.columns: dict[str, int] | None = None
+        self.time_index: int | None = None
+        self.convert = {}
+        for s in signals:
+            ch = spec.channels[s]
+            if ch.unit is None:
+                raise ConfigError(f"channel {s} has no unit; the monitor needs it in run.toml", file=file,
+                                  hint=f"Set unit in [sources.posture.channels.{s}].")
+            factor, offset = signal_conversion(s, ch.unit)
+            self.convert[s] = (ch.scale * factor, ch.offset * factor + offset)
+        self.start: dt.datetime | None = spec.start
+        self._skip = 0
+        self._units_pending = False
+
+    def _header(self, cells: list[str]) -> bool:
+        names = [c.strip() for c in cells]
+        if self.spec.time.strip() not in names:
+            return False
+        index = {n: i for i, n in enumerate(names)}
+        wanted = [self.spec.channels[s].column for s in self.signals]
+        missing = [c for c in wanted if c.strip() not in index]
+        if missing:
+            raise IngestError(f"has a header without the column {missing[0]!r}", file=self.file,
+                              hint="Check the column names in [sources.posture.channels].")
+        self.time_index = index[self.spec.time.strip()]
+        self.columns = {s: index[self.spec.channels[s].column.strip()] for s in self.signals}
+        self._units_pending = self.spec.units_row
+        return True
+
+    def feed(self, poll: Poll) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
+        """The samples in ``poll``'s lines, and how many lines could not be read as samples."""
+        if poll.new_file:
+            self._skip = self.spec.skip_rows
+        rows, bad = [], 0
+        sep, comma = self.spec.delimiter, self.spec.decimal == ","
+        for line in poll.lines:
+            if self._skip:
+                self._skip -= 1
+                continue
+            if not line.strip() or (self.spec.comment and line.lstrip().startswith(self.spec.comment)):
+                continue
+            cells = line.split(sep)
+            if self.columns is None or not _is_number(cells[self.time_index].strip() if self.time_index < len(cells)
+                                                      else ""):
+                if self._header(cells):
+                    continue
+                if self._units_pending:
+                    self._units_pending = False
+                    continue
+                bad += 1
+                continue
+            try:
+                values = [cells[self.time_index], *(cells[i] for i in self.columns.values())]
+                if comma:
+                    values = [v.replace(",", ".") for v in values]
+                rows.append([float(v) for v in values])
+            except (ValueError, IndexError):
+                bad += 1  # a damaged line: the logger's, not ours to fix
+        if not rows:
+            return np.empty(0), {s: np.empty(0) for s in self.signals}, bad
+        a = np.asarray(rows)
+        t = a[:, 0] * _TIME_SCALE[self.spec.time_unit]
+        cols = {s: a[:, k + 1] * self.convert[s][0] + self.convert[s][1] for k, s in enumerate(self.signals)}
+        return t, cols, bad
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text.replace(",", "."))
+    except ValueError:
+        return False
+    return True

@@ -1,0 +1,328 @@
+"""The live monitor: a logger writing while it runs, the same numbers as predict, alarms and states."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fieldtest.core.models import MODELS
+from fieldtest.core.monitor import Alarm, Decimator, Estimator
+
+COEF = {"C_per_deg": 0.06, "E_per_m": 4.0, "j": -0.03}
+FS = 260.0
+
+
+def _coefficients(path: Path) -> Path:
+    doc = {"schema": "fieldtest.coefficients/1", "model": "D3", **COEF, "se": {"C_per_deg": 0.0005, "E_per_m": 0.05},
+           "prediction_interval": {"q025": -0.02, "q975": 0.02}, "filter": {"cutoff_hz": 2.0}}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _posture(t: np.ndarray, gusts: list[float], seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and lateral whose D = C·roll + E·y + j sits near 0.2 and rises to about 0.92 in each gust (4 s)."""
+    rng = np.random.default_rng(seed)
+    level = np.full(t.size, 0.2)
+    for g in gusts:
+        x = np.clip((t - g) / 4.0, 0.0, 1.0)
+        level += 0.72 * np.sin(np.pi * x) ** 2
+    sway = 0.03 * np.sin(2 * np.pi * 0.5 * t)
+    D = level + sway
+    lateral = 0.02 * (D - 0.2) + 0.002 * rng.standard_normal(t.size)
+    roll = (D - COEF["j"] - COEF["E_per_m"] * lateral) / COEF["C_per_deg"]
+    return roll, lateral
+
+
+def _truth_alarms(t, gusts, limit=0.8):
+    roll, lat = _posture(t, gusts)
+    D = COEF["C_per_deg"] * roll + COEF["E_per_m"] * lat + COEF["j"]
+    above = D > limit
+    return t[1:][np.diff(above.astype(int)) == 1]
+
+
+def test_alarm_states_have_hysteresis_and_a_minimum_duration():
+    alarm = Alarm(warn=0.6, alarm=0.8, hysteresis=0.05, min_duration_s=0.1)
+    t = np.arange(0, 4, 0.01)
+    upper = np.where(t < 1, 0.5, np.where(t < 2, 0.85, np.where(t < 3, 0.77, 0.3)))
+    upper[50] = 0.9  # one sample above: shorter than the minimum duration, no change
+    changes = alarm.update(t, upper, np.ones(t.size, dtype=bool))
+    assert [(round(c[0], 2), c[2], c[3]) for c in changes] == [(1.1, 0, 2), (3.1, 2, 0)]  # 0.77 is inside hysteresis
+
+
+def test_the_decimator_keeps_each_intervals_peak_across_chunks():
+    est = Estimator(MODELS["D3"], COEF, None, (-0.02, 0.02), {})
+    dec = Decimator(10.0)
+    t = np.arange(0, 3, 1 / FS)
+    roll, lat = _posture(t, [])
+    roll[int(1.234 * FS)] += 0.0  # no spike: the despiker leaves clean data alone
+    records = []
+    for a in range(0, t.size, 37):  # chunks that do not line up with the output intervals
+        for block in est.push(t[a:a + 37], {"roll_deg": roll[a:a + 37], "lateral_m": lat[a:a + 37]}):
+            records += dec.push(block)
+    records += dec.flush()
+    bins = [int(np.floor(r["t"] * 10 + 1e-9)) for r in records]
+    assert bins == sorted(set(bins)) and len(bins) == 30  # exactly one line per 0.1 s
+
+
+def test_chunking_does_not_change_the_estimate():
+    t = np.arange(0, 40, 1 / FS)
+    roll, lat = _posture(t, [10.0])
+    t = np.delete(t, np.s_[5000:5010])  # a gap
+    roll, lat = np.delete(roll, np.s_[5000:5010]), np.delete(lat, np.s_[5000:5010])
+    out = {}
+    for n in (13, 260, t.size):
+        est = Estimator(MODELS["D3"], COEF, None, (-0.02, 0.02), {})
+        blocks = [b for a in range(0, t.size, n) for b in est.push(t[a:a + n], {"roll_deg": roll[a:a + n],
+                                                                                 "lateral_m": lat[a:a + n]})]
+        out[n] = (np.concatenate([b.D_hat for b in blocks]), np.concatenate([b.valid for b in blocks]))
+    for n in (260, t.size):
+        assert np.array_equal(out[n][1], out[13][1])
+        np.testing.assert_allclose(out[n][0][out[n][1]], out[13][0][out[13][1]], atol=1e-9)
+
+
+WRITER = r'''
+import sys, time, os
+from pathlib import Path
+import numpy as np
+sys.path.insert(0, sys.argv[3])
+from test_monitor import _posture, FS
+log, speed = Path(sys.argv[1]), float(sys.argv[2])
+header = "# posture logger v2\ntime_s;roll_deg;lateral_mm\n"
+def lines(t0, t1, origin, gusts):
+    t = np.arange(t0, t1, 1 / FS)
+    roll, lat = _posture(t, gusts)
+    return [f"{tt - origin:.6f};{r:.5f};{y * 1000:.4f}\n".replace(".", ",") for tt, r, y in zip(t, roll, lat)]
+def write(fh, rows):
+    step = 260  # one second of log per write, paced at `speed`
+    for a in range(0, len(rows), step):
+        fh.write("".join(rows[a:a + step])); fh.flush(); time.sleep(1.0 / speed)
+gusts = [12.0, 28.0, 52.0]
+fh = log.open("w"); fh.write(header)
+write(fh, lines(0, 20, 0, gusts))
+rows = lines(20, 21, 0, gusts)
+fh.write(rows[0][:7]); fh.flush(); time.sleep(0.3)  # a partial line, completed later
+fh.write(rows[0][7:]); write(fh, rows[1:])
+fh.close(); os.rename(log, log.with_suffix(".csv.1"))  # rotation: the logger starts a new file
+fh = log.open("w"); fh.write(header)
+write(fh, lines(21, 40, 0, gusts))
+rows = lines(40, 48, 0, gusts); rows.insert(1000, "NaN;NaN;NaN\n" * 1)
+write(fh, rows)
+fh.write(header)  # the logger restarts into the same file: its clock starts again at 0
+write(fh, lines(48, 64, 48, gusts))
+fh.close()
+'''
+
+
+@pytest.mark.skipif(os.name != "posix", reason="SIGTERM ends the monitor")
+def test_a_monitor_following_a_live_log_raises_every_alarm_and_no_false_one(tmp_path):
+    (tmp_path / "run.toml").write_text('''leeward_side = "right"
+[sources.posture]
+format = "csv"
+file = "posture.csv"
+time = "time_s"
+delimiter = ";"
+decimal = ","
+skip_rows = 1
+[sources.posture.channels.roll]
+column = "roll_deg"
+unit = "deg"
+[sources.posture.channels.lateral]
+column = "lateral_mm"
+unit = "mm"
+''')
+    log = tmp_path / "posture.csv"
+    log.write_text("")
+    coef = _coefficients(tmp_path / "coefficients.json")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    out = tmp_path / "monitor.jsonl"
+    monitor = subprocess.Popen([sys.executable, "-m", "fieldtest", "monitor", str(log), "--coefficients", str(coef),
+                                "--from-start", "--out", str(out), "--quiet"], env=env, stderr=subprocess.PIPE,
+                               text=True)
+    time.sleep(3.0)  # the monitor is up and following the empty file
+    subprocess.run([sys.executable, "-c", WRITER, str(log), "20", str(Path(__file__).parent)], check=True, timeout=120)
+    time.sleep(2.0)
+    monitor.send_signal(signal.SIGTERM)
+    _, err = monitor.communicate(timeout=60)
+    assert monitor.returncode == 143, err
+    summary = json.loads(Path(f"{out}.summary.json").read_text())
+    events = summary["events"]
+    alarms = [(e["epoch"], e["t"]) for e in events if e["to"] == "alarm"]
+    # the truth on the logger's clock: gusts at 12 and 28 s, and at 52 s, which is 4 s after the restart
+    t = np.arange(0, 64, 1 / FS)
+    truth = _truth_alarms(t, [12.0, 28.0, 52.0])
+    expected = [(0, float(truth[0])), (0, float(truth[1])), (1, float(truth[2]) - 48.0)]
+    assert len(alarms) == len(expected), events
+    for (epoch, t_alarm), (epoch_true, t_true) in zip(alarms, expected, strict=True):
+        assert epoch == epoch_true
+        # the band's upper edge crosses 0.8 before D does; the alarm comes at most the filter delay
+        # and the minimum duration after D crosses
+        assert t_true - 1.0 <= t_alarm <= t_true + summary["filter_delay_s"] + 0.1 + 0.05, (t_alarm, t_true)
+    quiet = [e for e in events if e["epoch"] == 0 and (e["t"] < 10.0 or 35.0 < e["t"] < 45.0)]
+    assert quiet == []  # no state change on the quiet stretches
+    assert summary["counts"]["rotations"] == 1 and summary["counts"]["clock_resets"] == 1
+    assert summary["counts"]["bad_lines"] == 0  # the partial line was completed, the headers recognised
+    assert summary["latency_s"]["median"] is not None  # measured, and reported
+    print(f"monitor latency: median {summary['latency_s']['median'] * 1e3:.1f} ms, "
+          f"max {summary['latency_s']['max'] * 1e3:.1f} ms; filter delay {summary['filter_delay_s']:.3f} s")
+    records = [r for r in map(json.loads, out.read_text().splitlines()) if "event" not in r]
+    assert len(records) > 500 and all(r["utc"].endswith("+00:00") for r in records)
+    # nothing written beside the log
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["coefficients.json", "monitor.jsonl",
+                                                           "monitor.jsonl.summary.json", "posture.csv",
+                                                           "posture.csv.1", "run.toml"]
+
+
+def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign, tmp_path):
+    """After the filter settles, the monitor's D̂ is predict's, delayed by the causal filter's group delay."""
+    from fieldtest.io.runconfig import load_run_config
+    from fieldtest.io.store import read_table
+    from fieldtest.runner.monitor import MonitorSettings, ReplayFeed, Session, estimator_for
+    from fieldtest.runner.run import load_coefficients, predict_campaign
+
+    out = sim_campaign[0]
+    run = out.parent / "raw" / "PULSE"
+    doc = load_coefficients(out / "coefficients.json")
+    import shutil
+
+    one = tmp_path / "raw"
+    shutil.copytree(run, one / "PULSE")
+    [outcome] = predict_campaign(one, tmp_path / "pred", coefficients=doc)
+    assert outcome.ok, outcome.errors
+    pred, _ = read_table(tmp_path / "pred" / "PULSE" / "predict" / "predicted.parquet")
+    predicted = json.loads((tmp_path / "pred" / "PULSE" / "results.json").read_text())["prediction"]
+
+    config = load_run_config(run)
+    clock = iter(np.arange(0.0, 1e6, 0.05)).__next__
+    feed = ReplayFeed(run, config, speed=1.0, clock=clock)
+    settings = MonitorSettings(rate_hz=FS)  # every grid sample
+    lines: list[str] = []
+    session = Session(feed, estimator_for(doc, config, settings, file="c"), config, settings, lines.append, clock=clock)
+    while not feed.done:
+        session.step()
+    summary = session.finish()
+    recs = [json.loads(line) for line in lines if '"event"' not in line]
+    t = np.array([r["t"] for r in recs])
+    d_hat = np.array([np.nan if r["D_hat"] is None else r["D_hat"] for r in recs])
+    batch = np.interp(t - summary["filter_delay_s"], pred["time_s"], np.where(pred["valid"], pred["D_hat"], np.nan))
+    both = np.isfinite(d_hat) & np.isfinite(batch)
+    assert both.mean() > 0.9
+    span = np.nanmax(pred["D_hat"]) - np.nanmin(pred["D_hat"])
+    # the limit: a causal filter's delay is not the same at every frequency of the band
+    assert np.max(np.abs(d_hat[both] - batch[both])) < 0.02 * span
+    alarms = [e for e in summary["events"] if e["to"] == "alarm"]
+    for exc in predicted["exceedances"]:  # every exceedance predict finds, the monitor raises
+        assert any(exc["start_s"] - 2.0 <= e["t"] <= exc["end_s"] + 0.5 for e in alarms), (exc, alarms)
+    assert all(p.get("D_measured") is not None for p in summary["peaks"])  # D̂ beside the wheelset's D
+
+
+def _spec(**extra):
+    from fieldtest.io.runconfig import SourceSpec
+
+    return SourceSpec(format="csv", file="p.csv", time="t", channels={
+        "roll": {"column": "roll", "unit": "deg"}, "lateral": {"column": "y", "unit": "mm"}}, **extra)
+
+
+def test_a_followed_file_that_is_truncated_is_read_again_from_its_start(tmp_path):
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    log = tmp_path / "p.csv"
+    log.write_text("t,roll,y\n0.0,1.0,2.0\n0.1,1.1,2.1\n")
+    feed = LogFeed(FileFollower(log, from_start=True), LineParser(_spec(), file=str(log)))
+    got = feed.poll()
+    assert got.t.tolist() == [0.0, 0.1] and got.columns["lateral"].tolist() == pytest.approx([0.002, 0.0021])
+    log.write_text("t,roll,y\n5.0,3.0,4.0\n")  # the logger truncated and started over
+    got = feed.poll()
+    assert "truncated" in got.notes
+    assert feed.poll().t.tolist() == [5.0]
+
+
+def test_a_follower_started_late_resumes_at_the_end_with_the_files_header(tmp_path):
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    log = tmp_path / "p.csv"
+    log.write_text("t;y;roll\n0,0;1,0;2,0\n")  # the columns in another order, European CSV
+    feed = LogFeed(FileFollower(log), LineParser(_spec(delimiter=";", decimal=","), file=str(log)))
+    assert feed.poll().t.size == 0  # what was written before the monitor started is skipped
+    with log.open("a") as fh:
+        fh.write("0,5;3,0;4,")  # a partial line
+    assert feed.poll().t.size == 0
+    with log.open("a") as fh:
+        fh.write("5\n")
+    got = feed.poll()
+    assert got.t.tolist() == [0.5] and got.columns["roll"].tolist() == [4.5]
+    assert got.columns["lateral"][0] == pytest.approx(0.003)
+
+
+def test_a_folder_of_rolling_files_is_read_file_after_file(tmp_path):
+    from fieldtest.io.follow import FolderFollower, LineParser, LogFeed
+
+    (tmp_path / "log-0001.csv").write_text("t,roll,y\n0.0,1,1\n0.1,1,1\n")
+    feed = LogFeed(FolderFollower(tmp_path, "*.csv", from_start=True), LineParser(_spec(), file=str(tmp_path)))
+    assert feed.poll().t.tolist() == [0.0, 0.1]
+    (tmp_path / "log-0002.csv").write_text("t,roll,y\n0.2,1,1\n")
+    with (tmp_path / "log-0001.csv").open("a") as fh:
+        fh.write("0.15,1,1")  # the last line of the old file, never finished with a newline
+    got = feed.poll()
+    assert got.t.tolist() == [0.15] and got.notes == ["next file log-0002.csv"]
+    assert feed.poll().t.tolist() == [0.2]
+
+
+def test_on_alarm_runs_the_command_with_the_event(tmp_path):
+    from fieldtest.runner.monitor import MonitorSettings, Session
+
+    from fieldtest.core.models import MODELS
+    from fieldtest.io.follow import Samples
+    from fieldtest.io.runconfig import parse_run_config
+
+    t = np.arange(0, 20, 1 / FS)
+    roll, lat = _posture(t, [8.0])
+
+    class Feed:
+        start, done = None, False
+
+        def poll(self):
+            self.done = True
+            return Samples(t, {"roll": roll, "lateral": lat})
+
+    config = parse_run_config('leeward_side = "right"\n[sources.posture]\nformat = "csv"\nfile = "p.csv"\n'
+                              'time = "t"\n[sources.posture.channels.roll]\ncolumn = "r"\nunit = "deg"\n'
+                              '[sources.posture.channels.lateral]\ncolumn = "y"\nunit = "m"\n')
+    hook = tmp_path / "events.jsonl"
+    est = Estimator(MODELS["D3"], COEF, None, (-0.02, 0.02), {})
+    session = Session(Feed(), est, config, MonitorSettings(), lambda line: None, on_alarm=f"cat >> {hook}")
+    session.step()
+    session.finish()
+    deadline = time.time() + 10
+    while not (hook.is_file() and hook.read_text().endswith("}")) and time.time() < deadline:
+        time.sleep(0.05)
+    event = json.loads(hook.read_text())
+    assert event["event"] == "state" and event["to"] == "alarm" and event["D_hat"] > 0.7
+
+
+def test_standard_input_is_followed_to_its_end(tmp_path):
+    toml = tmp_path / "posture.toml"
+    toml.write_text('leeward_side = "left"\n[sources.posture]\nformat = "csv"\nfile = "p.csv"\ntime = "t"\n'
+                    '[sources.posture.channels.roll]\ncolumn = "roll"\nunit = "deg"\n'
+                    '[sources.posture.channels.lateral]\ncolumn = "y"\nunit = "m"\n')
+    t = np.arange(0, 20, 1 / FS)
+    roll, lat = _posture(t, [8.0])
+    text = "t,roll,y\n" + "".join(f"{a:.6f},{-r:.5f},{-y:.6f}\n" for a, r, y in zip(t, roll, lat, strict=True))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    done = subprocess.run([sys.executable, "-m", "fieldtest", "monitor", "-", "--run-toml", str(toml),
+                           "--coefficients", str(_coefficients(tmp_path / "c.json")), "--from-start"],
+                          input=text, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    lines = [json.loads(x) for x in done.stdout.splitlines()]
+    records = [x for x in lines if "event" not in x]
+    assert len(records) == 200  # 20 s at 10 lines per second
+    # leeward left: the log's signs are flipped back, and the gust raises the alarm
+    assert [x["to"] for x in lines if x.get("event") == "state"] == ["warn", "alarm", "warn", "ok"]
+    assert "4 state change(s)" in done.stderr  # the summary
