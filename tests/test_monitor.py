@@ -326,3 +326,21 @@ def test_standard_input_is_followed_to_its_end(tmp_path):
     # leeward left: the log's signs are flipped back, and the gust raises the alarm
     assert [x["to"] for x in lines if x.get("event") == "state"] == ["warn", "alarm", "warn", "ok"]
     assert "4 state change(s)" in done.stderr  # the summary
+
+
+@pytest.mark.parametrize(("stamp", "time_format"), [("2016-05-12T14:03:11.{ms:03d}", None),
+                                                    ("12.05.2016 14:03:11,{ms:03d}", "%d.%m.%Y %H:%M:%S,%f")])
+def test_a_date_time_column_is_followed_with_its_stamps(tmp_path, stamp, time_format):
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    log = tmp_path / "p.csv"
+    rows = "".join(f"{stamp.format(ms=ms)};1,5;2,5\n" for ms in range(0, 1000, 250))
+    log.write_text("t;roll;y\n" + rows)
+    spec = _spec(delimiter=";", decimal=",", **({"time_format": time_format} if time_format else {}))
+    import datetime as dt
+
+    china = dt.timezone(dt.timedelta(hours=8))
+    feed = LogFeed(FileFollower(log, from_start=True), LineParser(spec, file=str(log), zone=china))
+    got = feed.poll()
+    assert got.t.tolist() == [0.0, 0.25, 0.5, 0.75] and got.columns["roll"].tolist() == [1.5] * 4
+    assert feed.start == dt.datetime(2016, 5, 12, 6, 3, 11, tzinfo=dt.UTC)  # local stamps, taken as UTC+8

@@ -103,7 +103,7 @@ def monitor(source: str | None, coefficients_file: Path, run_toml: Path | None, 
             feed = ReplayFeed(replay, config, speed=speed, clock=time.monotonic)
         else:
             spec = config.sources["posture"]
-            parser = LineParser(spec, file=str(path))
+            parser = LineParser(spec, file=str(path), zone=config.timezone_of("posture"))
             if str(path) == "-":
                 follower = StdinFollower()
             elif path.is_dir():

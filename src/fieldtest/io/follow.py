@@ -163,7 +163,10 @@ class LogFeed:
         head = follower.head()
         if head:  # the follower starts at the end: the header is above it
             parser.feed(Poll(head, new_file=True))
-        self.start = parser.start
+
+    @property
+    def start(self) -> dt.datetime | None:
+        return self.parser.start
 
     def poll(self) -> Samples:
         poll = self.follower.poll()
@@ -209,9 +212,14 @@ class StdinFollower:
 
 
 class LineParser:
-    """CSV lines of a posture log into ``(t, {signal: values})``, in internal units."""
+    """CSV lines of a posture log into ``(t, {signal: values})``, in internal units.
 
-    def __init__(self, spec: SourceSpec, *, file: str, signals: tuple[str, ...] = ("roll", "lateral")) -> None:
+    The time column is a number (in ``time_unit``) or a date-time stamp (ISO 8601, or
+    ``time_format``; naive stamps are in ``zone``), whose first value is the clock's zero.
+    """
+
+    def __init__(self, spec: SourceSpec, *, file: str, zone: dt.tzinfo = dt.UTC,
+                 signals: tuple[str, ...] = ("roll", "lateral")) -> None:
         if spec.format != "csv":
             raise ConfigError(f"the monitor follows CSV and text logs; this source is {spec.format}", file=file,
                               hint="Set format = 'csv' in [sources.posture] for a text log.")
@@ -234,6 +242,9 @@ class LineParser:
             factor, offset = signal_conversion(s, ch.unit)
             self.convert[s] = (ch.scale * factor, ch.offset * factor + offset)
         self.start: dt.datetime | None = spec.start
+        self.zone = zone
+        self._scale = _TIME_SCALE[spec.time_unit]
+        self._epoch: dt.datetime | None = None
         self._skip = 0
         self._units_pending = False
 
@@ -252,11 +263,30 @@ class LineParser:
         self._units_pending = self.spec.units_row
         return True
 
+    def _time(self, cell: str) -> float | None:
+        """Seconds on the logger's clock, from a number (``time_unit``) or a date-time stamp; None if neither."""
+        cell = cell.strip()
+        try:
+            return float(cell.replace(",", ".") if self.spec.decimal == "," else cell) * self._scale
+        except ValueError:
+            pass
+        try:
+            stamp = (dt.datetime.strptime(cell, self.spec.time_format) if self.spec.time_format
+                     else dt.datetime.fromisoformat(cell))
+        except ValueError:
+            return None
+        if stamp.tzinfo is None:
+            stamp = stamp.replace(tzinfo=self.zone)
+        if self._epoch is None:  # the first stamp is the clock's zero, and the log's start
+            self._epoch = stamp
+            self.start = self.start or stamp
+        return (stamp - self._epoch).total_seconds()
+
     def feed(self, poll: Poll) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
         """The samples in ``poll``'s lines, and how many lines could not be read as samples."""
         if poll.new_file:
             self._skip = self.spec.skip_rows
-        rows, bad = [], 0
+        times, rows, bad = [], [], 0
         sep, comma = self.spec.delimiter, self.spec.decimal == ","
         for line in poll.lines:
             if self._skip:
@@ -265,8 +295,9 @@ class LineParser:
             if not line.strip() or (self.spec.comment and line.lstrip().startswith(self.spec.comment)):
                 continue
             cells = line.split(sep)
-            if self.columns is None or not _is_number(cells[self.time_index].strip() if self.time_index < len(cells)
-                                                      else ""):
+            t = self._time(cells[self.time_index]) if self.columns is not None and self.time_index < len(cells) \
+                else None
+            if t is None:
                 if self._header(cells):
                     continue
                 if self._units_pending:
@@ -275,23 +306,13 @@ class LineParser:
                 bad += 1
                 continue
             try:
-                values = [cells[self.time_index], *(cells[i] for i in self.columns.values())]
-                if comma:
-                    values = [v.replace(",", ".") for v in values]
-                rows.append([float(v) for v in values])
+                values = [cells[i] for i in self.columns.values()]
+                rows.append([float(v.replace(",", ".") if comma else v) for v in values])
+                times.append(t)
             except (ValueError, IndexError):
                 bad += 1  # a damaged line: the logger's, not ours to fix
         if not rows:
             return np.empty(0), {s: np.empty(0) for s in self.signals}, bad
         a = np.asarray(rows)
-        t = a[:, 0] * _TIME_SCALE[self.spec.time_unit]
-        cols = {s: a[:, k + 1] * self.convert[s][0] + self.convert[s][1] for k, s in enumerate(self.signals)}
-        return t, cols, bad
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text.replace(",", "."))
-    except ValueError:
-        return False
-    return True
+        cols = {s: a[:, k] * self.convert[s][0] + self.convert[s][1] for k, s in enumerate(self.signals)}
+        return np.asarray(times), cols, bad
