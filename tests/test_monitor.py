@@ -344,3 +344,20 @@ def test_a_date_time_column_is_followed_with_its_stamps(tmp_path, stamp, time_fo
     got = feed.poll()
     assert got.t.tolist() == [0.0, 0.25, 0.5, 0.75] and got.columns["roll"].tolist() == [1.5] * 4
     assert feed.start == dt.datetime(2016, 5, 12, 6, 3, 11, tzinfo=dt.UTC)  # local stamps, taken as UTC+8
+
+
+def test_units_come_from_the_units_row_and_are_checked_against_run_toml(tmp_path):
+    from fieldtest.errors import IngestError
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+    from fieldtest.io.runconfig import SourceSpec
+
+    log = tmp_path / "p.csv"
+    log.write_text("t\troll\ty\ns\t[deg]\t[mm]\n0.0\t1.0\t20.0\n")  # a catman-style export
+    spec = SourceSpec(format="csv", file="p.csv", time="t", delimiter="\t", units_row=True,
+                      channels={"roll": {"column": "roll"}, "lateral": {"column": "y"}})
+    got = LogFeed(FileFollower(log, from_start=True), LineParser(spec, file=str(log))).poll()
+    assert got.columns["lateral"].tolist() == [0.02] and got.columns["roll"].tolist() == [1.0]
+    wrong = spec.model_copy(update={"channels": {"roll": spec.channels["roll"],
+                                                 "lateral": spec.channels["lateral"].model_copy(update={"unit": "m"})}})
+    with pytest.raises(IngestError, match="declares 'y' in 'mm' but run.toml says unit = 'm'"):
+        LogFeed(FileFollower(log, from_start=True), LineParser(wrong, file=str(log))).poll()

@@ -6,7 +6,8 @@ shrinks was truncated (read again from its start); a path whose inode changes wa
 (the old file is read to its end, then the new one from its start); in a folder, the files
 are taken in name order, each read to its end before the next. :class:`LineParser` turns the
 lines into samples with the run.toml source section's dialect (delimiter, decimal comma,
-``skip_rows``, comment lines, a units row, ``time_unit``, scale, offset, units), and
+``skip_rows``, comment lines, a units row that gives or checks the units, a numeric or
+date-time time column, scale, offset), and
 recognises a header line wherever it appears: each rolling file starts with one, and so does
 a logger that restarts into the same file.
 """
@@ -22,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fieldtest.core.signals import SIGNALS
 from fieldtest.errors import ConfigError, IngestError
 from fieldtest.io.runconfig import SourceSpec
-from fieldtest.io.units import signal_conversion
+from fieldtest.io.units import declared_unit, signal_conversion
 
 _TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 
@@ -233,14 +235,14 @@ class LineParser:
         self.spec, self.file, self.signals = spec, file, signals
         self.columns: dict[str, int] | None = None
         self.time_index: int | None = None
-        self.convert = {}
+        self.convert: dict[str, tuple[float, float]] = {}
         for s in signals:
             ch = spec.channels[s]
-            if ch.unit is None:
-                raise ConfigError(f"channel {s} has no unit; the monitor needs it in run.toml", file=file,
-                                  hint=f"Set unit in [sources.posture.channels.{s}].")
-            factor, offset = signal_conversion(s, ch.unit)
-            self.convert[s] = (ch.scale * factor, ch.offset * factor + offset)
+            if ch.unit is not None:
+                self._set_unit(s, ch.unit)
+            elif not spec.units_row:
+                raise ConfigError(f"channel {s} has no unit, and the log no units row", file=file,
+                                  hint=f"Set unit in [sources.posture.channels.{s}], or units_row = true.")
         self.start: dt.datetime | None = spec.start
         self.zone = zone
         self._scale = _TIME_SCALE[spec.time_unit]
@@ -262,6 +264,26 @@ class LineParser:
         self.columns = {s: index[self.spec.channels[s].column.strip()] for s in self.signals}
         self._units_pending = self.spec.units_row
         return True
+
+    def _set_unit(self, signal: str, unit: str) -> None:
+        ch = self.spec.channels[signal]
+        factor, offset = signal_conversion(signal, unit)
+        self.convert[signal] = (ch.scale * factor, ch.offset * factor + offset)
+
+    def _units(self, cells: list[str]) -> None:
+        """The units row: the unit of each channel run.toml gives none, and a check of those it gives."""
+        for s, i in self.columns.items():
+            ch = self.spec.channels[s]
+            declared = declared_unit(cells[i] if i < len(cells) else None, SIGNALS[s].kind)
+            if ch.unit is None:
+                if declared is None:
+                    raise IngestError(f"has no unit for {ch.column!r} in its units row", file=self.file,
+                                      hint=f"Set unit in [sources.posture.channels.{s}].")
+                self._set_unit(s, declared)
+            elif declared is not None and not ch.scaled and signal_conversion(s, declared) != \
+                    signal_conversion(s, ch.unit):
+                raise IngestError(f"declares {ch.column!r} in {declared!r} but run.toml says unit = {ch.unit!r}",
+                                  file=self.file, hint=f"Fix unit in [sources.posture.channels.{s}].")
 
     def _time(self, cell: str) -> float | None:
         """Seconds on the logger's clock, from a number (``time_unit``) or a date-time stamp; None if neither."""
@@ -302,6 +324,7 @@ class LineParser:
                     continue
                 if self._units_pending:
                     self._units_pending = False
+                    self._units(cells)
                     continue
                 bad += 1
                 continue
@@ -313,6 +336,9 @@ class LineParser:
                 bad += 1  # a damaged line: the logger's, not ours to fix
         if not rows:
             return np.empty(0), {s: np.empty(0) for s in self.signals}, bad
+        if len(self.convert) < len(self.signals):
+            raise IngestError("has samples before the units row that gives their units", file=self.file,
+                              hint="Set unit for each channel in [sources.posture.channels].")
         a = np.asarray(rows)
         cols = {s: a[:, k] * self.convert[s][0] + self.convert[s][1] for k, s in enumerate(self.signals)}
         return np.asarray(times), cols, bad
