@@ -56,7 +56,7 @@ bench-monitor: $(VENV)/.installed-test
 
 ## make bench-coverage: coverage of the C/E, pooled and prediction intervals on simulated runs
 bench-coverage: $(VENV)/.installed-test
-	$(BIN)/python bench/bench_coverage.py --trials 100
+	$(BIN)/python bench/bench_coverage.py --trials 400
 
 ## make sample: regenerate the bundled sample campaign (deterministic)
 sample: $(VENV)/.installed-run
