@@ -221,6 +221,8 @@ def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign
     for exc in predicted["exceedances"]:  # every exceedance predict finds, the monitor raises
         assert any(exc["start_s"] - 2.0 <= e["t"] <= exc["end_s"] + 0.5 for e in alarms), (exc, alarms)
     assert all(p.get("D_measured") is not None for p in summary["peaks"])  # D̂ beside the wheelset's D
+    times = sorted(p["t"] for p in summary["peaks"])
+    assert len(times) > 1 and min(np.diff(times)) >= 3.0  # one peak per gust, not ten samples of one
 
 
 def _spec(**extra):

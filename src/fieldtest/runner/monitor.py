@@ -6,14 +6,13 @@ recorded run, :class:`ReplayFeed`), the causal estimator, the alarm and the deci
 reads what the logger wrote since the last one and emits, for every output interval, a JSON
 record with the time on the logger's clock and as UTC, D̂, its band and the state; every
 state change is an event. What the session keeps is bounded: the estimator's filter state,
-the alarm's, a few peaks and the events.
+the alarm's, the ten highest peaks (one per gust) and the last events.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import heapq
 import json
 import statistics
 import subprocess
@@ -33,10 +32,11 @@ from fieldtest.core.monitor import STATES, Alarm, Decimator, Estimator, filter_d
 from fieldtest.errors import ConfigError
 from fieldtest.io.follow import Samples
 from fieldtest.io.runconfig import RunConfig
-from fieldtest.stages.params import FilterParams, SyncParams
+from fieldtest.stages.params import FilterParams, FitParams, SyncParams
 from fieldtest.stages.predict import check_coefficients
 
 MAX_PEAKS = 10
+PEAK_SEPARATION_S = FitParams().peak_separation_s  # one peak per gust, as the batch peaks
 MAX_EVENTS = 1000
 LATENCY_WINDOW = 10_000
 
@@ -86,7 +86,7 @@ class Session:
     time_in_state: dict = field(default_factory=lambda: dict.fromkeys(STATES, 0.0))
     invalid_s: float = 0.0
     events: deque = field(default_factory=lambda: deque(maxlen=MAX_EVENTS))  # the latest; all are in the output
-    peaks: list = field(default_factory=list)  # a heap of (outer edge, record)
+    peaks: list = field(default_factory=list)  # (band edge, epoch, line) of the highest, one per gust
     latency: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
     rate: deque = field(default_factory=lambda: deque(maxlen=64))  # (wall time, samples) for the data rate
     last: dict | None = None
@@ -171,11 +171,20 @@ class Session:
         self.latency.append(now - arrival)
         self.last = line
         if rec["valid"]:
-            item = (max(rec["hi"], -rec["lo"]), line["t"], line)
-            if len(self.peaks) < MAX_PEAKS:
-                heapq.heappush(self.peaks, item)
-            elif item[0] > self.peaks[0][0]:
-                heapq.heapreplace(self.peaks, item)
+            self._peak(max(rec["hi"], -rec["lo"]), rec["epoch"], line)
+
+    def _peak(self, edge: float, epoch: int, line: dict) -> None:
+        """Keep the MAX_PEAKS highest band edges, at most one per PEAK_SEPARATION_S (one per gust)."""
+        near = [p for p in self.peaks if p[1] == epoch and abs(p[2]["t"] - line["t"]) < PEAK_SEPARATION_S]
+        if near:
+            if edge > near[0][0]:
+                self.peaks[self.peaks.index(near[0])] = (edge, epoch, line)
+        elif len(self.peaks) < MAX_PEAKS:
+            self.peaks.append((edge, epoch, line))
+        else:
+            low = min(range(len(self.peaks)), key=lambda i: self.peaks[i][0])
+            if edge > self.peaks[low][0]:
+                self.peaks[low] = (edge, epoch, line)
 
     def _event(self, ev: dict) -> None:
         self.events.append(ev)
@@ -187,7 +196,7 @@ class Session:
         for rec in self.decimator.flush():
             self._record(rec, now, now)
         lat = list(self.latency)
-        peaks = [dict(p[2]) for p in sorted(self.peaks, reverse=True)]
+        peaks = [dict(p[2]) for p in sorted(self.peaks, key=lambda p: -p[0])]
         events = [dict(e) for e in self.events if e["event"] == "state"]
         measured = getattr(self.feed, "measured_D", None)
         if measured is not None:  # a replay with its wheelset log: D̂ beside the measured D
