@@ -108,6 +108,20 @@ def test_non_numeric_cell(run, tmp_path):
         _ingest(run, tmp_path)
 
 
+def test_a_channel_with_no_finite_value_is_named(run, tmp_path):
+    # before: sync crashed with "internal error (ValueError): array of sample points is empty"
+    path = run / "posture.csv"
+    lines = path.read_text().splitlines()
+    rows = [line.split(",") for line in lines[1:]]
+    path.write_text("\n".join([lines[0], *(",".join([r[0], "NaN", r[2]]) for r in rows)]) + "\n")
+    with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', signal 'roll', column 'roll_deg': has no "
+                                          r"finite value in any of its \d+ samples .* Check column in "
+                                          r"\[sources\.posture\.channels\.roll\]"):
+        _ingest(run, tmp_path)
+    outcome = process_run(run, tmp_path / "out2")
+    assert outcome.errors[0]["stage"] == "ingest" and "internal error" not in outcome.errors[0]["message"]
+
+
 def test_non_monotonic_time(run, tmp_path):
     path = run / "posture.csv"
     lines = path.read_text().splitlines()

@@ -22,7 +22,7 @@ from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
 
-NAME, VERSION = "ingest", 4
+NAME, VERSION = "ingest", 5
 
 
 def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
@@ -187,6 +187,10 @@ def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, li
         for c in written.conversions:
             values = column(c.name)
             bad = int(np.count_nonzero(~np.isfinite(values)))
+            if bad == values.size:  # nothing to work with: a dead or unconnected channel, or the wrong column
+                raise IngestError(f"has no finite value in any of its {bad} samples (NaN or empty throughout): "
+                                  "a dead or unconnected sensor, or the wrong column?", signal=c.signal,
+                                  column=c.column, hint=f"Check column in [sources.{source}.channels.{c.signal}].")
             if bad:
                 warnings.append(f"{source}: {bad} sample(s) of {c.signal} (column {c.column!r}) are not finite "
                                 "(NaN or empty); they are invalid in every later stage")
