@@ -363,3 +363,15 @@ def test_units_come_from_the_units_row_and_are_checked_against_run_toml(tmp_path
                                                  "lateral": spec.channels["lateral"].model_copy(update={"unit": "m"})}})
     with pytest.raises(IngestError, match="declares 'y' in 'mm' but run.toml says unit = 'm'"):
         LogFeed(FileFollower(log, from_start=True), LineParser(wrong, file=str(log))).poll()
+
+
+def test_a_log_without_the_time_column_in_its_header_says_so(tmp_path):
+    from fieldtest.errors import IngestError
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    log = tmp_path / "p.csv"
+    log.write_text("time;roll;y\n" + "0.0;1.0;2.0\n" * 60)  # semicolons, where run.toml says commas
+    feed = LogFeed(FileFollower(log, from_start=True), LineParser(_spec(), file=str(log)))
+    with pytest.raises(IngestError, match=r"no header line with the time column 't' in its first 50 lines .*"
+                                          r"Check time, delimiter and skip_rows"):
+        feed.poll()

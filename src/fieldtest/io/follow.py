@@ -29,6 +29,7 @@ from fieldtest.io.runconfig import SourceSpec
 from fieldtest.io.units import declared_unit, signal_conversion
 
 _TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+HEADER_SEARCH_LINES = 50
 
 
 @dataclass
@@ -248,6 +249,7 @@ class LineParser:
         self._scale = _TIME_SCALE[spec.time_unit]
         self._epoch: dt.datetime | None = None
         self._skip = 0
+        self._headless = 0  # lines read before any header was found
         self._units_pending = False
 
     def _header(self, cells: list[str]) -> bool:
@@ -327,6 +329,11 @@ class LineParser:
                     self._units(cells)
                     continue
                 bad += 1
+                self._headless += self.columns is None
+                if self._headless >= HEADER_SEARCH_LINES:
+                    raise IngestError(f"has no header line with the time column {self.spec.time!r} in its first "
+                                      f"{HEADER_SEARCH_LINES} lines (one of them: {line[:80]!r})", file=self.file,
+                                      hint="Check time, delimiter and skip_rows in [sources.posture].")
                 continue
             try:
                 values = [cells[i] for i in self.columns.values()]
