@@ -278,11 +278,10 @@ def test_a_folder_of_rolling_files_is_read_file_after_file(tmp_path):
 
 
 def test_on_alarm_runs_the_command_with_the_event(tmp_path):
-    from fieldtest.runner.monitor import MonitorSettings, Session
-
     from fieldtest.core.models import MODELS
     from fieldtest.io.follow import Samples
     from fieldtest.io.runconfig import parse_run_config
+    from fieldtest.runner.monitor import MonitorSettings, Session
 
     t = np.arange(0, 20, 1 / FS)
     roll, lat = _posture(t, [8.0])
