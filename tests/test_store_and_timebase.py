@@ -105,3 +105,34 @@ def test_remove_temporaries_takes_only_temporary_files(tmp_path):
     assert sorted(remove_temporaries(tmp_path)) == sorted(killed)
     assert all(p.exists() for p in kept) and not any(p.exists() for p in killed)
     assert remove_temporaries(tmp_path / "not-there") == []
+
+
+def test_a_written_table_is_handed_on_from_memory_exactly_as_the_file_reads(tmp_path):
+    import os
+
+    from fieldtest.io import store
+
+    path = tmp_path / "sync" / "aligned.parquet"
+    cols = {"time_s": np.arange(1000) / 260.0, "valid": np.arange(1000) % 7 != 0,
+            "roll_deg": np.float32(np.linspace(0, 1, 1000)), "n": np.arange(1000, dtype=np.int16)}
+    store.write_table(path, cols, {"grid_rate_hz": np.float64(260.0), "gap": float("nan"), "units": {"roll": "deg"}})
+    held, held_meta = store.read_table(path, ["valid", "roll_deg", "n"])
+    assert store.HELD.get(path, None) is not None  # from memory
+    store.read_table(path)[0].pop("valid")  # a caller's dict is its own
+    assert "valid" in store.read_table(path)[0]
+    store.HELD.entries.clear()
+    disk, disk_meta = store.read_table(path, ["valid", "roll_deg", "n"])
+    assert held_meta == disk_meta == {"grid_rate_hz": 260.0, "gap": None, "units": {"roll": "deg"}}
+    for name in disk:
+        assert held[name].dtype == disk[name].dtype and np.array_equal(held[name], disk[name])
+        assert not held[name].flags.writeable  # a stage cannot change what the next one reads
+    # a file changed since (another process, or a re-run) is read from disk, never the stale copy
+    store.write_table(path, cols, {"a": 1})
+    os.utime(path, ns=(1, 1))
+    assert store.HELD.get(path, None) is None
+    # the hand-off holds no more than its budget
+    small = store._Held(budget_bytes=10_000)
+    small.put(path, {"x": np.zeros(1000)}, {})
+    assert small.get(path, None) is not None
+    small.put(tmp_path / "sync" / "aligned.parquet", {"x": np.zeros(2000)}, {})
+    assert small.entries == {}

@@ -133,23 +133,87 @@ def read_json(path: Path) -> Any:
         raise StageError(f"artefact is not valid JSON: {exc}", file=str(path)) from exc
 
 
+class _Held:
+    """The tables this process wrote last, for the next stage to take without reading them back.
+
+    Each entry is exactly what reading the file would give (the arrays as Parquet stores
+    them, read-only; the metadata through JSON), valid while the file on disk is the one
+    written (its size, modification time and inode). The oldest entries go once the held
+    arrays pass ``budget_bytes``, so the hand-off never holds more than that.
+    """
+
+    def __init__(self, budget_bytes: int) -> None:
+        self.budget_bytes = budget_bytes
+        self.entries: dict[str, tuple[tuple, dict[str, np.ndarray], dict]] = {}
+
+    @staticmethod
+    def _key(path: Path) -> tuple[str, tuple]:
+        st = path.stat()
+        return str(path.resolve()), (st.st_size, st.st_mtime_ns, st.st_ino)
+
+    def put(self, path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        name, stat = self._key(path)
+        size = sum(a.nbytes for a in arrays.values())
+        self.entries.pop(name, None)
+        if size > self.budget_bytes:
+            return
+        self.entries[name] = (stat, arrays, meta)
+        while sum(a.nbytes for _, arrs, _ in self.entries.values() for a in arrs.values()) > self.budget_bytes:
+            self.entries.pop(next(iter(self.entries)))
+
+    def get(self, path: Path, columns: list[str] | None) -> tuple[dict[str, np.ndarray], dict] | None:
+        try:
+            name, stat = self._key(path)
+        except OSError:
+            return None
+        entry = self.entries.get(name)
+        if entry is None or entry[0] != stat or (columns is not None and not set(columns) <= entry[1].keys()):
+            return None
+        arrays = dict(entry[1]) if columns is None else {c: entry[1][c] for c in columns}  # the caller's own dict
+        return arrays, json.loads(json.dumps(entry[2]))
+
+
+#: What the stages of a run in this process hand each other (see :class:`_Held`).
+HELD = _Held(budget_bytes=256 * 2**20)
+
+
 def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
-    """Write equal-length arrays as a Parquet table with ``meta`` as JSON in its metadata."""
+    """Write equal-length arrays as a Parquet table with ``meta`` as JSON in its metadata.
+
+    The process keeps what it wrote (:data:`HELD`), so a later stage in the same process
+    reads it from memory; the file is written all the same, for the lock record and for
+    runs in other processes.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.table({name: np.asarray(values) for name, values in columns.items()})
-    table = table.replace_schema_metadata({META_KEY: dumps_json(meta).encode("utf-8")})
+    meta_json = dumps_json(meta)
+    table = table.replace_schema_metadata({META_KEY: meta_json.encode("utf-8")})
     with atomic_file(path) as fh:
         # lz4 and no dictionary pages: intermediate artefacts are written and read once per
         # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x)
         pq.write_table(table, fh, compression="lz4", use_dictionary=False)
+    HELD.put(path, _as_read(table), json.loads(meta_json))
+
+
+def _as_read(table) -> dict[str, np.ndarray]:
+    """The table's columns as Parquet gives them back: own, read-only copies."""
+    out = {}
+    for name in table.column_names:
+        a = np.array(table.column(name).to_numpy(), copy=True)
+        a.flags.writeable = False
+        out[name] = a
+    return out
 
 
 def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a Parquet artefact: its columns as arrays and its fieldtest metadata."""
+    """Read a Parquet artefact: its columns as arrays and its fieldtest metadata (from memory when held)."""
     import pyarrow.parquet as pq
 
+    held = HELD.get(path, columns)
+    if held is not None:
+        return held
     if not path.is_file():
         raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
     table = pq.read_table(path, columns=columns)
