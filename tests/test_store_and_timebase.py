@@ -130,6 +130,9 @@ def test_a_written_table_is_handed_on_from_memory_exactly_as_the_file_reads(tmp_
     store.write_table(path, cols, {"a": 1})
     os.utime(path, ns=(1, 1))
     assert store.HELD.get(path, None) is None
+    store.write_table(path, cols, {"a": 1})
+    store.HELD.forget(tmp_path)  # a finished run's tables go
+    assert store.HELD.get(path, None) is None
     # the hand-off holds no more than its budget
     small = store._Held(budget_bytes=10_000)
     small.put(path, {"x": np.zeros(1000)}, {})

@@ -27,7 +27,7 @@ import numpy as np
 from scipy import signal as sp_signal
 
 from fieldtest.core.band import Band, coefficient_sd
-from fieldtest.core.clean import bridge_limit_s
+from fieldtest.core.clean import bridge_limit_s, segments
 from fieldtest.core.dsp import butter_lowpass_sos
 from fieldtest.core.models import ModelSpec
 
@@ -160,7 +160,7 @@ class Estimator:
         cols = np.column_stack([np.interp(grid, tt, xx[:, k]) for k in range(xx.shape[1])])
         filt = np.full_like(cols, np.nan)
         settled = np.zeros(n, dtype=bool)
-        for a, b in _runs(valid):
+        for a, b in segments(valid):
             if a > 0 or self._zi is None:  # after a gap (or at the start): restart at steady state
                 self._zi = self._zi_unit[:, :, None] * cols[a][None, None, :]
                 self._settle_until = grid[a] + self.settle_s
@@ -179,11 +179,6 @@ class Estimator:
         else:
             lo, hi = d_hat + self.interval[0], d_hat + self.interval[1]
         return Block(grid, d_hat, lo, hi, valid, self.epoch)
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    return list(zip(edges[::2], edges[1::2], strict=True))
 
 
 @dataclass

@@ -161,6 +161,12 @@ class _Held:
         while sum(a.nbytes for _, arrs, _ in self.entries.values() for a in arrs.values()) > self.budget_bytes:
             self.entries.pop(next(iter(self.entries)))
 
+    def forget(self, folder: Path) -> None:
+        """Drop what is held of the files under ``folder`` (a run whose stages are done)."""
+        prefix = str(folder.resolve()) + os.sep
+        for name in [n for n in self.entries if n.startswith(prefix)]:
+            del self.entries[name]
+
     def get(self, path: Path, columns: list[str] | None) -> tuple[dict[str, np.ndarray], dict] | None:
         try:
             name, stat = self._key(path)

@@ -171,7 +171,7 @@ class Session:
         self.latency.append(now - arrival)
         self.last = line
         if rec["valid"]:
-            self._peak(max(rec["hi"], -rec["lo"]), rec["epoch"], line)
+            self._peak(rec["score"], rec["epoch"], line)  # the band's outer edge
 
     def _peak(self, edge: float, epoch: int, line: dict) -> None:
         """Keep the MAX_PEAKS highest band edges, at most one per PEAK_SEPARATION_S (one per gust)."""
@@ -252,7 +252,7 @@ class ReplayFeed:
         import tempfile
 
         from fieldtest.core.signals import TIME_COLUMN
-        from fieldtest.io.store import read_table
+        from fieldtest.io.store import read_json, read_table
         from fieldtest.runner.run import process_run
         from fieldtest.stages.params import IngestParams, Params
 
@@ -269,7 +269,7 @@ class ReplayFeed:
             self.measured = None
             if (root / "sync" / "aligned.parquet").is_file():
                 aligned, _ = read_table(root / "sync" / "aligned.parquet", [TIME_COLUMN, "D", "valid"])
-                sync = json.loads((root / "sync" / "summary.json").read_text())["results"]["sync"]
+                sync = read_json(root / "sync" / "summary.json")["results"]["sync"]
                 self.measured = (aligned[TIME_COLUMN], np.where(aligned["valid"].astype(bool), aligned["D"], np.nan),
                                  float(sync["offset_s"]), float(sync["drift_ppm"]))
         self.t = posture[TIME_COLUMN]

@@ -16,7 +16,7 @@ from pathlib import Path
 from fieldtest.errors import CalibrationError, ConfigError, FieldtestError
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
-from fieldtest.io.store import RunStore, dumps_json, remove_temporaries, write_bytes, write_json
+from fieldtest.io.store import HELD, RunStore, dumps_json, remove_temporaries, write_bytes, write_json
 from fieldtest.io.vehicles import search_path
 from fieldtest.runner import pool
 from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
@@ -263,6 +263,7 @@ def process_run(
         lock.save()
         if progress:
             progress(store.run_id, stage.name, "ran")
+    HELD.forget(store.root)  # the hand-off between this run's stages is over: its memory goes back
     results = results_now()
     return RunOutcome(
         run_id=store.run_id,
