@@ -7,6 +7,11 @@ the PDF, and compares every numeric value of every JSON file they write, to ``--
 provenance (library versions, timestamps) is left out. Exit 1 on any difference.
 
     python bench/same_numbers.py --baseline 5c78a4c
+    python bench/same_numbers.py --baseline 3eafece --set pipeline.memory_mb=256   # blocks against whole
+
+``--set`` applies to this commit's runs only: with a small ``pipeline.memory_mb`` they are
+processed in blocks of a few tens of seconds, and compared with a commit that held every
+run whole.
 """
 
 from __future__ import annotations
@@ -27,8 +32,10 @@ REPO = Path(__file__).resolve().parent.parent
 VOLATILE = ("provenance", "generated")  # library versions and times: how, not what
 
 
-def _run(raw: Path, out: Path, src: Path, config: Path | None) -> None:
+def _run(raw: Path, out: Path, src: Path, config: Path | None, extra: tuple[str, ...] = ()) -> None:
     cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out), "--set", "report.pdf=false"]
+    for item in extra:
+        cmd += ["--set", item]
     if config is not None:
         cmd += ["--config", str(config)]
     subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(src)}, check=True, capture_output=True)
@@ -56,6 +63,9 @@ def main() -> int:
     parser.add_argument("--baseline", required=True, help="the earlier commit")
     parser.add_argument("--duration-s", type=float, default=3600.0, help="length of the simulated run")
     parser.add_argument("--rtol", type=float, default=1e-9)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="a parameter for this commit's runs only, e.g. pipeline.memory_mb=256 "
+                             "(small blocks)")
     args = parser.parse_args()
     from fieldtest.runner.simulate import simulate_to
     from fieldtest.sim.scenario import Scenario
@@ -71,12 +81,15 @@ def main() -> int:
         failures, worst, files = [], [], 0
         for name, (raw, config) in campaigns.items():
             new, old = root / "new" / name, root / "old" / name
-            _run(raw, new, REPO / "src", config)
+            _run(raw, new, REPO / "src", config, tuple(args.overrides))
             _run(raw, old, old_src, config)
             for path in sorted(new.rglob("*.json")):
                 rel = path.relative_to(new)
                 if rel.name in ("fieldtest.lock.json", "summary.json") or rel.name.startswith("."):
                     continue  # records of how the files were made; results.json carries every result
+                if not (old / rel).is_file():
+                    print(f"new in this commit: {name}/{rel}")
+                    continue
                 files += 1
                 failures += _compare(json.loads(path.read_text()), json.loads((old / rel).read_text()),
                                      f"{name}/{rel}", args.rtol, worst)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from fieldtest.io.store import read_table
+from fieldtest.io.store import read_json, read_table
 
 FS = 260.0
 
@@ -33,7 +33,7 @@ def test_xcorr_recovers_offset_plus_the_physical_lead(campaign, run):
     sync, t = results[run]["sync"], truth[run]["sync"]
     assert sync["method"] == "xcorr"
     assert "physical_lag_s" not in sync  # only a pulse can separate lag from clock offset
-    signal = read_table(out / run / "sync" / "aligned.parquet")[1]["sync_details"]["signal"]
+    signal = read_json(out / run / "sync" / "clock.json")["details"]["signal"]
     assert signal == "roll_deg+lateral_m"
     # the correlation absorbs the lead of D over the posture combination that explains it best
     assert abs(sync["offset_s"] - (t["offset_s"] + t["physical_lag_s"][signal])) < 0.05

@@ -7,7 +7,7 @@ import json
 import numpy as np
 from synth import P_STATIC_N, simple_sources
 
-from fieldtest.io.store import read_table
+from fieldtest.io.store import read_json, read_table
 from fieldtest.io.writers import write_run
 from fieldtest.runner.run import process_run
 
@@ -32,8 +32,8 @@ def test_gap_samples_never_reach_a_later_stage(tmp_path):
     outcome = process_run(run, out)
     assert outcome.ok, outcome.errors
 
-    aligned, meta = read_table(out / "GAP" / "sync" / "aligned.parquet")
-    assert abs(meta["sync"]["offset_s"]) < 0.3
+    aligned, _ = read_table(out / "GAP" / "sync" / "aligned.parquet")
+    assert abs(read_json(out / "GAP" / "sync" / "clock.json")["offset_s"]) < 0.3
     inside = (aligned["time_s"] > 30.3) & (aligned["time_s"] < 30.7)
     assert not aligned["valid"][inside].any()
     assert np.all(np.isnan(aligned["roll_deg"][inside]))

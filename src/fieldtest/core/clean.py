@@ -46,11 +46,21 @@ def hampel(x: np.ndarray, *, half_window: int = 5, n_sigma: float = 6.0, min_dev
 
 def uniform_grid(start_s: float, end_s: float, *, sfreq_hz: float) -> np.ndarray:
     """Times ``start, start + 1/f, ...`` not beyond ``end`` (the grid is anchored at whole sample steps)."""
+    first, n = grid_span(start_s, end_s, sfreq_hz=sfreq_hz)
+    return np.arange(first, first + n) / sfreq_hz
+
+
+def grid_span(start_s: float, end_s: float, *, sfreq_hz: float) -> tuple[float, int]:
+    """The first grid time in sample steps and the number of grid points of :func:`uniform_grid`.
+
+    Grid point ``i`` is at ``(first + i) / sfreq_hz``: a block of it is built on its own,
+    exactly as the whole grid would give it.
+    """
     if end_s <= start_s:
         raise SignalError(f"the grid is empty: end ({end_s:g} s) is not after start ({start_s:g} s)")
-    first = np.ceil(start_s * sfreq_hz - 1e-9)
-    last = np.floor(end_s * sfreq_hz + 1e-9)
-    return np.arange(first, last + 1) / sfreq_hz
+    first = float(np.ceil(start_s * sfreq_hz - 1e-9))
+    last = float(np.floor(end_s * sfreq_hz + 1e-9))
+    return first, int(last - first) + 1
 
 
 def resample(t: np.ndarray, columns: dict[str, np.ndarray], grid: np.ndarray, *, max_gap_s: float
@@ -101,8 +111,12 @@ def bridge_limit_s(t: np.ndarray, max_gap_samples: int) -> float:
     t = np.asarray(t, dtype=float)
     if t.size < 2:
         return 0.0
-    step = float(np.median(np.diff(t)))
-    return (max_gap_samples + 1.5) * step
+    return bridge_span_s(float(np.median(np.diff(t))), max_gap_samples)
+
+
+def bridge_span_s(median_step_s: float, max_gap_samples: int) -> float:
+    """:func:`bridge_limit_s` from a source's median step (for a record read in blocks)."""
+    return (max_gap_samples + 1.5) * median_step_s
 
 
 def segments(valid: np.ndarray) -> list[tuple[int, int]]:

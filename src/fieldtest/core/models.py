@@ -27,8 +27,12 @@ class ModelSpec:
 
     def predict(self, columns: dict[str, np.ndarray], coefficients: dict[str, float]) -> np.ndarray:
         """D predicted by this model with ``coefficients`` (keyed by coefficient name)."""
-        beta = np.array([coefficients[n] for n in self.names])
-        return self.design(columns) @ beta
+        # term by term, not as a matrix product: each sample's value is then the same whichever
+        # block of the record it is computed in (BLAS sums in an order that depends on the block)
+        out = np.full(np.shape(columns[self.regressors[0]]), coefficients["j"], dtype=float)
+        for r, c in zip(self.regressors, self.coefficients, strict=True):
+            out += coefficients[c] * np.asarray(columns[r], dtype=float)
+        return out
 
 
 MODELS: dict[str, ModelSpec] = {

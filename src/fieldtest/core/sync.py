@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal as sp_signal
 
+from fieldtest.core.blocks import LaggedProducts
 from fieldtest.core.dsp import lowpass
 from fieldtest.errors import SyncError
 
@@ -49,17 +50,19 @@ class ClockMap:
 # --- pulse -----------------------------------------------------------------------------
 
 
-def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None, falling: bool = False) -> np.ndarray:
+def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None, falling: bool = False,
+                 median_step: float | None = None) -> np.ndarray:
     """Times of upward (or, with ``falling``, downward) crossings of ``threshold``.
 
     The threshold defaults to midway between the lowest and highest value; each crossing is
     linearly interpolated between the two samples around it. Crossings across a logging gap
-    (a step longer than 1.5 median steps) are dropped: their time is not reliable.
+    (a step longer than 1.5 median steps) are dropped: their time is not reliable. A record
+    read in blocks passes the whole record's ``threshold`` and ``median_step``.
     """
     t = np.asarray(t, dtype=float)
     v = np.asarray(v, dtype=float)
     if falling:
-        return rising_edges(t, -v, threshold=None if threshold is None else -threshold)
+        return rising_edges(t, -v, threshold=None if threshold is None else -threshold, median_step=median_step)
     finite = np.isfinite(v)
     if finite.sum() < 2:
         return np.empty(0)
@@ -73,7 +76,7 @@ def rising_edges(t: np.ndarray, v: np.ndarray, *, threshold: float | None = None
     if k.size == 0:
         return np.empty(0)
     dt_ = t[k + 1] - t[k]
-    gap_ok = dt_ <= 1.5 * np.median(np.diff(t))
+    gap_ok = dt_ <= 1.5 * (np.median(np.diff(t)) if median_step is None else median_step)
     k, dt_ = k[gap_ok], dt_[gap_ok]
     frac = (threshold - v[k]) / (v[k + 1] - v[k])
     return t[k] + frac * dt_
@@ -212,6 +215,12 @@ def best_lag(ref_t0: float, ref: np.ndarray, sig_t0: float, sig: np.ndarray, *, 
     half = max(1, int(np.ceil(half_width_s * fs)))
     lags = np.arange(int(np.floor(k0)) - half, int(np.ceil(k0)) + half + 1)
     lags, c = _xcorr_lag(ref, sig, lags)
+    offset, peak, ambiguous = pick_lag(lags, c, k0=k0, fs=fs, tie=tie)
+    return offset + ref_t0 - sig_t0, peak, ambiguous
+
+
+def pick_lag(lags: np.ndarray, c: np.ndarray, *, k0: float, fs: float, tie: float = 0.0) -> tuple[float, float, bool]:
+    """The lag (s, refined between samples) of the best correlation ``c`` at ``lags`` (see :func:`best_lag`)."""
     top = float(np.max(c))
     peaks, _ = sp_signal.find_peaks(np.where(np.isfinite(c), c, -1e9))
     good = peaks[c[peaks] >= top - tie * abs(top)] if peaks.size else np.array([int(np.argmax(c))])
@@ -220,7 +229,7 @@ def best_lag(ref_t0: float, ref: np.ndarray, sig_t0: float, sig: np.ndarray, *, 
     k = int(good[np.argmin(np.abs(lags[good] - k0))])
     ambiguous = bool(np.any(np.abs(lags[good] - lags[k]) > fs))
     frac = _refine_peak(c, k)
-    return float((lags[k] + frac) / fs + ref_t0 - sig_t0), float(c[k]), ambiguous
+    return float((lags[k] + frac) / fs), float(c[k]), ambiguous
 
 
 def sync_by_xcorr(t_w: np.ndarray, D: np.ndarray, t_p: np.ndarray, posture: dict[str, np.ndarray], *,
@@ -347,9 +356,25 @@ def explained_lag(ref_t0: float, ref: np.ndarray, sig_t0: float, X: np.ndarray, 
     return float(offset), float(np.sqrt(max(r2[best], 0.0)))
 
 
-def physical_lag(t: np.ndarray, D: np.ndarray, proxy: np.ndarray, *, sfreq_hz: float, max_lag_s: float = 0.5) -> float:
+#: Largest lag of D behind the posture that :func:`physical_lag` searches.
+MAX_PHYSICAL_LAG_S = 0.5
+
+
+def lag_products(*, sfreq_hz: float) -> LaggedProducts:
+    """An accumulator of D against a posture signal for :func:`lag_from`, over ±``MAX_PHYSICAL_LAG_S``."""
+    return LaggedProducts(max(1, int(np.ceil(MAX_PHYSICAL_LAG_S * sfreq_hz))))
+
+
+def lag_from(products: LaggedProducts, *, sfreq_hz: float) -> float:
+    """Lag of D (``ref``) behind a posture signal (``sig``) accumulated in ``products`` (s); negative when D leads."""
+    return pick_lag(products.lags, products.correlation(), k0=0.0, fs=sfreq_hz)[0]
+
+
+def physical_lag(D: np.ndarray, proxy: np.ndarray, *, sfreq_hz: float) -> float:
     """Lag of D behind a posture signal on a common clock (s); negative when D leads."""
-    return best_lag(float(t[0]), D, float(t[0]), proxy, fs=sfreq_hz, center_s=0.0, half_width_s=max_lag_s)[0]
+    products = lag_products(sfreq_hz=sfreq_hz)
+    products.add(D, proxy)
+    return lag_from(products, sfreq_hz=sfreq_hz)
 
 
 def sync_by_start(coarse_offset_s: float | None) -> ClockMap:

@@ -187,7 +187,8 @@ def process_run(
 
     store = RunStore(out, run_id_of(run_dir, config))
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
-                     vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent))
+                     vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
+                     memory_mb=params.pipeline.memory_mb)
     if config.vehicle:  # a vehicle that is named but not found fails the run before any work
         try:
             run_vehicle(ctx)

@@ -60,7 +60,7 @@ class Scenario(_Strict):
     case: Literal["A", "B", "field"] = "A"
     vehicle: str = "crh380a"
     speed_kmh: float = Field(250.0, gt=0, le=500)
-    duration_s: float = Field(60.0, ge=5, le=8 * 3600)
+    duration_s: float = Field(60.0, ge=5, le=24 * 3600)  # a service day; about 0.55 GB of memory per simulated hour
     sfreq_hz: float = Field(260.0, gt=0)
     seed: int = 0
     leeward_side: Literal["right", "left"] = "right"
@@ -156,7 +156,7 @@ def _truth(scn: Scenario, hv: HalfVehicle, t: np.ndarray, clean: dict[str, np.nd
             "half_power_width_hz": peak.half_power_width_hz,
             "amplitude_hz_peak": dominant_frequency(amplitude_spectrum(series[span], sfreq_hz=fs)).to_dict()}
     # the lead of the wheel forces over the posture, which signal-based sync absorbs
-    lag = {k: physical_lag(t, D, filt[k], sfreq_hz=fs) for k in ("roll_deg", "lateral_m")}
+    lag = {k: physical_lag(D, filt[k], sfreq_hz=fs) for k in ("roll_deg", "lateral_m")}
     # what cross-correlation sync absorbs: where roll and lateral together explain D best
     lag["roll_deg+lateral_m"] = explained_lag(0.0, D, 0.0, np.column_stack([filt["roll_deg"], filt["lateral_m"]]),
                                               fs=fs, center_s=0.0, half_width_s=0.5)[0]

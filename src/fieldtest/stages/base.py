@@ -19,6 +19,8 @@ class RunContext:
     config: RunConfig
     store: RunStore
     vehicles_dirs: tuple[Path, ...] = ()
+    #: the memory budget of a stage (``pipeline.memory_mb``): it sets the block size, never a result
+    memory_mb: float = 1024.0
 
     @property
     def run_id(self) -> str:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from fieldtest.core.dsp import lowpass_valid
+from fieldtest.core.blocks import block_rows
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.io.store import read_table, read_table_meta, write_table
+from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.stages.base import RunContext, Stage, StageOutput
+from fieldtest.stages.blocked import lowpassed_blocks
 from fieldtest.stages.params import FilterParams
 from fieldtest.stages.sync import ALIGNED
 
@@ -22,36 +21,33 @@ ACCEL = ("ay_bogie_mps2", "ay_wheelset_mps2")
 
 
 def run(ctx: RunContext, params: FilterParams) -> StageOutput:
-    path = ctx.store.path("sync", ALIGNED)
-    meta = read_table_meta(path)
-    wanted = [c for c in (*SLOW, *ACCEL) if c in meta["units"]]
-    aligned, _ = read_table(path, [TIME_COLUMN, "valid", *wanted])  # only what is filtered
+    reader = TableReader(ctx.store.path("sync", ALIGNED))
+    meta = reader.meta
     fs = meta["grid_rate_hz"]
-    valid = aligned["valid"].astype(bool)
-    out_cols: dict[str, np.ndarray] = {}
-    keep = valid.copy()
-    cutoffs = {}
-    for names, cutoff in ((SLOW, params.cutoff_hz), (ACCEL, params.accel_cutoff_hz)):
-        for name in names:
-            if name not in aligned:
-                continue
-            col_valid = valid & np.isfinite(aligned[name])
-            y, ok = lowpass_valid(aligned[name], col_valid, sfreq_hz=fs, cutoff_hz=cutoff, order=params.order,
-                                  edge_s=params.edge_s)
-            out_cols[name] = y
-            cutoffs[name] = cutoff
-            if name in ("D", "roll_deg", "lateral_m"):
-                keep &= ok  # the samples every fit needs
-    lost = int(valid.sum() - keep.sum())
+    cutoffs = {name: cutoff for names, cutoff in ((SLOW, params.cutoff_hz), (ACCEL, params.accel_cutoff_hz))
+               for name in names if name in meta["units"]}
+    block = block_rows(ctx.memory_mb, len(cutoffs) + 2)
+    lost = 0
+    units = {k: meta["units"].get(k, "") for k in cutoffs}
+    out_meta = {"units": {TIME_COLUMN: "s", "valid": "bool", **units}, "grid_rate_hz": fs, "cutoff_hz": cutoffs,
+                "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
+    kept = 0
+    with TableWriter(ctx.store.path(NAME, FILTERED), out_meta) as writer:
+        for _, _, filtered, ok, plain in lowpassed_blocks(reader, cutoffs, block=block, sfreq_hz=fs,
+                                                          order=params.order, edge_s=params.edge_s):
+            valid = plain["valid"].astype(bool)
+            keep = valid.copy()
+            for name in ("D", "roll_deg", "lateral_m"):
+                if name in ok:
+                    keep &= ok[name]  # the samples every fit needs
+            lost += int(valid.sum() - keep.sum())
+            kept += int(keep.sum())
+            writer.write({TIME_COLUMN: plain[TIME_COLUMN], "valid": keep, **filtered})
     warnings = []
     if lost:
         warnings.append(f"filter: {lost} sample(s) at the edges of valid stretches ({params.edge_s:g} s each side) "
                         "are trimmed")
-    units = {k: meta["units"].get(k, "") for k in out_cols}
-    write_table(ctx.store.path(NAME, FILTERED), {TIME_COLUMN: aligned[TIME_COLUMN], "valid": keep, **out_cols},
-                {"units": {TIME_COLUMN: "s", "valid": "bool", **units}, "grid_rate_hz": fs, "cutoff_hz": cutoffs,
-                 "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}})
-    return StageOutput(warnings=warnings, results={"quality": {"valid_after_filter": int(keep.sum())}})
+    return StageOutput(warnings=warnings, results={"quality": {"valid_after_filter": kept}})
 
 
 STAGE = Stage(

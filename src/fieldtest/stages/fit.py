@@ -5,17 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from fieldtest.core.analytic import closed_form
+from fieldtest.core.blocks import block_rows, carry_blocks, spans
 from fieldtest.core.models import MODELS
-from fieldtest.core.peaks import cerr, largest_peaks
+from fieldtest.core.peaks import PEAK_OVERLAP, PeakFinder, cerr
 from fieldtest.core.regression import fit_model
-from fieldtest.core.safety import exceedances
+from fieldtest.core.safety import ExceedanceFinder
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.errors import SignalError, StageError
-from fieldtest.io.store import read_table, read_table_meta, write_table
+from fieldtest.io.blocks import TableReader, TableWriter
+from fieldtest.io.store import read_json
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.filter import FILTERED
 from fieldtest.stages.params import FitParams
-from fieldtest.stages.sync import ALIGNED
+from fieldtest.stages.sync import ALIGNED, CLOCK
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
 NAME, VERSION = "fit", 3
@@ -29,58 +31,120 @@ DECIMATION_NOTE = (
 )
 
 
-def fit_all(cols: dict[str, np.ndarray], valid: np.ndarray, *, step: int) -> tuple[dict, list[str]]:
-    """Fit every model whose regressors exist; returns fits by name and warnings."""
+def fit_all(cols: dict[str, np.ndarray]) -> tuple[dict, list[str]]:
+    """Fit every model whose regressors exist, on the decimated valid rows ``cols``; returns fits and warnings."""
     fits, warnings = {}, []
     for name, spec in MODELS.items():
         missing = [r for r in spec.regressors if r not in cols]
         if missing:
             warnings.append(f"{name} skipped: no {', '.join(missing)} in this run")
             continue
-        ok = valid & np.isfinite(cols["D"])
+        ok = np.isfinite(cols["D"])
         for r in spec.regressors:
             ok &= np.isfinite(cols[r])
-        idx = np.flatnonzero(ok)
-        idx = idx[idx % step == 0]
         try:
-            fits[name] = fit_model(spec, {r: cols[r][idx] for r in spec.regressors}, cols["D"][idx])
+            fits[name] = fit_model(spec, {r: cols[r][ok] for r in spec.regressors}, cols["D"][ok])
         except SignalError as exc:
             warnings.append(f"{name} not fitted: {exc.message}")
     return fits, warnings
 
 
-def sync_effect(cols: dict[str, np.ndarray], valid: np.ndarray, t: np.ndarray, *, lag_s: float, step: int,
-                reference) -> dict | None:
+def sync_effect(shifted: dict[str, np.ndarray], reference) -> dict | None:
     """What cross-correlation sync would have done to D3 on a pulse-synced run.
 
     Cross-correlation moves the posture so that it lines up with D, absorbing the measured
-    lag of D behind the posture (``lag_s``, negative when D leads). D3 is refitted with roll
-    and lateral moved by that lag, and the relative change of C and E is returned.
+    lag of D behind the posture. ``shifted`` holds the decimated rows with roll and lateral
+    moved by that lag (:func:`_shift`); D3 is refitted on them, and the relative change of C
+    and E is returned.
     """
-    shifted = dict(cols)
-    for name in MODELS["D3"].regressors:
-        # D(t) follows the posture at t − lag: that is the posture cross-correlation lines up with D(t)
-        shifted[name] = np.interp(t - lag_s, t, cols[name], left=np.nan, right=np.nan)
-    fits, _ = fit_all({k: shifted[k] for k in ("D", *MODELS["D3"].regressors)}, valid, step=step)
+    fits, _ = fit_all(shifted)
     if "D3" not in fits:
         return None
     ref, new = reference.coefficients, fits["D3"].coefficients
-    return {"lag_s": lag_s, "C_per_deg_xcorr": new["C_per_deg"], "E_per_m_xcorr": new["E_per_m"],
+    return {"C_per_deg_xcorr": new["C_per_deg"], "E_per_m_xcorr": new["E_per_m"],
             "r2": reference.r2, "r2_xcorr": fits["D3"].r2,
             "C_change": new["C_per_deg"] / ref["C_per_deg"] - 1.0, "E_change": new["E_per_m"] / ref["E_per_m"] - 1.0}
 
 
+def _shift(t: np.ndarray, x: np.ndarray, rows: slice, lag_s: float) -> np.ndarray:
+    """``x`` at ``t − lag`` for the rows ``rows`` of a block read with an overlap (NaN outside the record)."""
+    # D(t) follows the posture at t − lag: that is the posture cross-correlation lines up with D(t)
+    return np.interp(t[rows] - lag_s, t, x, left=np.nan, right=np.nan)
+
+
+class _Pass:
+    """What one pass over the filtered table collects: the decimated rows to fit, the peaks,
+    the exceedances and the maxima."""
+
+    def __init__(self, params: FitParams, *, fs: float, step: int, lag_s: float | None, keep: int) -> None:
+        self.params, self.step, self.lag_s = params, step, lag_s
+        self.rows: list[dict[str, np.ndarray]] = []
+        self.shifted: list[dict[str, np.ndarray]] = []
+        self.peaks = PeakFinder(sfreq_hz=fs, n=params.n_peaks, min_separation_s=params.peak_separation_s, keep=keep)
+        p = params
+        self.events = {"D": ExceedanceFinder("D", limit=p.limit_D, min_duration_s=p.min_duration_s),
+                       "derailment": ExceedanceFinder("derailment", limit=p.limit_derailment,
+                                                      min_duration_s=p.min_duration_s),
+                       "unloading": ExceedanceFinder("unloading", limit=p.limit_unloading,
+                                                     min_duration_s=p.min_duration_s)}
+        self.maxima: dict[str, float | None] = {"D": None, "derailment": None, "unloading": None}
+        self.has_derail = False
+
+    def add(self, lo: int, a: int, b: int, cols: dict[str, np.ndarray], position: np.ndarray | None) -> None:
+        own = slice(a - lo, b - lo)
+        t, valid, D = cols[TIME_COLUMN][own], cols["valid"][own].astype(bool), cols["D"][own]
+        ok_D = valid & np.isfinite(D)
+        self.peaks.add(cols["D"], start=lo, valid=cols["valid"].astype(bool) & np.isfinite(cols["D"]), own=(a, b))
+        take = valid & ((np.arange(a, b) % self.step) == 0)
+        names = [c for c in cols if c not in (TIME_COLUMN, "valid")]
+        self.rows.append({c: cols[c][own][take] for c in names})
+        if self.lag_s is not None:
+            block = {"D": cols["D"][own][take]}
+            for r in MODELS["D3"].regressors:
+                block[r] = _shift(cols[TIME_COLUMN], cols[r], own, self.lag_s)[take]
+            self.shifted.append(block)
+        pos = position[own] if position is not None else None
+        self.events["D"].add(t, D, start=a, valid=ok_D, position_m=pos)
+        nan = np.full(t.size, np.nan)
+        derail = np.fmax(np.abs(cols["QP_lee"][own] if "QP_lee" in cols else nan),
+                         np.abs(cols["QP_wind"][own] if "QP_wind" in cols else nan))
+        self.has_derail |= bool(np.isfinite(derail[valid]).any())
+        self.events["derailment"].add(t, derail, start=a, valid=valid, position_m=pos)
+        unload = cols["unloading"][own] if "unloading" in cols else None
+        if unload is not None:
+            self.events["unloading"].add(t, unload, start=a, valid=valid, position_m=pos)
+        for key, x in (("D", D), ("derailment", derail), ("unloading", unload)):
+            if x is None:
+                continue
+            x = np.abs(x[valid & np.isfinite(x)])
+            if x.size:
+                self.maxima[key] = max(self.maxima[key] or 0.0, float(x.max()))
+
+    @staticmethod
+    def joined(blocks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        return {c: np.concatenate([b[c] for b in blocks]) for c in blocks[0]} if blocks else {}
+
+
+def _collect(reader: TableReader, position: TableReader | None, params: FitParams, *, fs: float, step: int,
+             lag_s: float | None, block: int, keep: int) -> _Pass:
+    """One pass over the filtered table, block by block, reading beyond each block what its edges need."""
+    overlap = PEAK_OVERLAP + (int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else 0)
+    collected = _Pass(params, fs=fs, step=step, lag_s=lag_s, keep=keep)
+    for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
+        cols = reader.read(reader.columns, lo, hi)
+        pos = position.read(["position_m"], lo, hi)["position_m"] if position is not None else None
+        collected.add(lo, a, b, cols, pos)
+    return collected
+
+
 def run(ctx: RunContext, params: FitParams) -> StageOutput:
-    cols, meta = read_table(ctx.store.path("filter", FILTERED))
-    names = read_table_meta(ctx.store.path("sync", ALIGNED)).get("units", {})
-    aligned, _ = read_table(ctx.store.path("sync", ALIGNED),
-                            columns=[TIME_COLUMN, *(["position_m"] if "position_m" in names else [])])
-    fs = meta["grid_rate_hz"]
-    valid = cols["valid"].astype(bool)
-    t = cols[TIME_COLUMN]
+    reader = TableReader(ctx.store.path("filter", FILTERED))
+    aligned = TableReader(ctx.store.path("sync", ALIGNED))
+    fs = reader.meta["grid_rate_hz"]
+    block = block_rows(ctx.memory_mb, len(reader.columns) + 4)
     step = max(1, int(round(fs / params.fit_rate_hz)))
     out = StageOutput()
-    sync = read_table_meta(ctx.store.path("sync", ALIGNED)).get("sync", {})
+    sync = read_json(ctx.store.path("sync", CLOCK))
     if sync.get("method") == "xcorr":
         out.warnings.append(
             f"clocks were aligned by cross-correlation (offset {sync.get('offset_s', float('nan')):.3f} s), not by a "
@@ -90,53 +154,50 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
     elif sync.get("method") == "start":
         out.warnings.append("clocks were aligned by the start stamps alone (good to a second or two): C and E are "
                             "fitted to posture that may be shifted against D by that much")
-    fits, warnings = fit_all(cols, valid, step=step)
+    lag = sync.get("physical_lag_s")
+    lag = float(lag) if sync.get("method") == "pulse" and lag is not None and np.isfinite(lag) else None
+    position = aligned if "position_m" in aligned.columns else None
+    keep = 200 * params.n_peaks
+    while True:
+        collected = _collect(reader, position, params, fs=fs, step=step, lag_s=lag, block=block, keep=keep)
+        peak_rows = collected.peaks.indices()
+        if peak_rows is not None:
+            break
+        keep *= 8  # so many maxima near the largest ones that the separation rule needs more of them
+    fits, warnings = fit_all(_Pass.joined(collected.rows))
     out.warnings.extend(warnings)
     if "D3" not in fits:
         raise StageError("D3 could not be fitted: " + "; ".join(warnings))
-    lag = sync.get("physical_lag_s")
-    if sync.get("method") == "pulse" and lag is not None and np.isfinite(lag):
-        effect = sync_effect(cols, valid, t, lag_s=float(lag), step=step, reference=fits["D3"])
+    if lag is not None:
+        effect = sync_effect(_Pass.joined(collected.shifted), fits["D3"])
         if effect is not None:
-            out.results["sync_effect"] = effect
+            out.results["sync_effect"] = {"lag_s": lag, **effect}
             out.notes.append(
                 f"D leads the posture by {-lag:.3f} s (measured with the pulse); aligned by cross-correlation "
                 f"instead, this run's C would change by {effect['C_change']:+.1%} and E by {effect['E_change']:+.1%}")
+    collected.rows = collected.shifted = []
 
-    predicted = {name: MODELS[name].predict(cols, f.coefficients) for name, f in fits.items()}
     peaks = []
-    ok_D = valid & np.isfinite(cols["D"])
-    for i in largest_peaks(cols["D"], sfreq_hz=fs, n=params.n_peaks, min_separation_s=params.peak_separation_s,
-                           valid=ok_D):
-        row = {"time_s": float(t[i]), "D": float(cols["D"][i])}
-        for name, series in predicted.items():
-            row[name] = float(series[i])
-            row[f"cerr_{name}"] = float(cerr(series[i], cols["D"][i]))
+    for i in peak_rows:
+        row_cols = reader.read(reader.columns, int(i), int(i) + 1)
+        row = {"time_s": float(row_cols[TIME_COLUMN][0]), "D": float(row_cols["D"][0])}
+        for name, f in fits.items():
+            value = float(MODELS[name].predict(row_cols, f.coefficients)[0])
+            row[name] = value
+            row[f"cerr_{name}"] = float(cerr(value, row["D"]))
         peaks.append(row)
-
-    position = aligned.get("position_m")
-    events = exceedances("D", t, cols["D"], limit=params.limit_D, min_duration_s=params.min_duration_s,
-                         valid=ok_D, position_m=position)
-    derail = np.fmax(np.abs(cols.get("QP_lee", np.full(t.size, np.nan))),
-                     np.abs(cols.get("QP_wind", np.full(t.size, np.nan))))
-    if np.isfinite(derail[valid]).any():
-        events += exceedances("derailment", t, derail, limit=params.limit_derailment,
-                              min_duration_s=params.min_duration_s, valid=valid, position_m=position)
-    unload = cols.get("unloading")
-    if unload is not None:
-        events += exceedances("unloading", t, unload, limit=params.limit_unloading,
-                              min_duration_s=params.min_duration_s, valid=valid, position_m=position)
-
-    def _max(x):
-        x = np.abs(x[valid & np.isfinite(x)]) if x is not None else np.empty(0)
-        return float(x.max()) if x.size else None
+    events = collected.events["D"].events()
+    if collected.has_derail:
+        events += collected.events["derailment"].events()
+    if "unloading" in reader.columns:
+        events += collected.events["unloading"].events()
 
     out.results["fits"] = {name: f.to_dict() for name, f in fits.items()}
     out.results["peaks"] = peaks
     out.results["safety"] = {
-        "D_max": _max(cols["D"]),
-        "derailment_max": _max(derail),
-        "unloading_max": _max(unload),
+        "D_max": collected.maxima["D"],
+        "derailment_max": collected.maxima["derailment"],
+        "unloading_max": collected.maxima["unloading"],
         "limits": {"D": params.limit_D, "derailment": params.limit_derailment, "unloading": params.limit_unloading},
         "exceedances": [e.to_dict() for e in sorted(events, key=lambda e: e.start_s)],
     }
@@ -147,17 +208,20 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
     else:
         out.results["analytic"] = closed_form(vehicle).to_dict()
     out.results["quality"] = {"fit_decimation": step, "fit_note": DECIMATION_NOTE}
-    write_table(ctx.store.path(NAME, PREDICTED),
-                {TIME_COLUMN: t, "valid": valid, "D": cols["D"], **predicted},
-                {"units": {TIME_COLUMN: "s", "valid": "bool", "D": "1", **{k: "1" for k in predicted}},
-                 "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}})
+    meta = {"units": {TIME_COLUMN: "s", "valid": "bool", "D": "1", **{k: "1" for k in fits}},
+            "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
+    with TableWriter(ctx.store.path(NAME, PREDICTED), meta) as writer:
+        for a, b in spans(reader.n_rows, block):
+            cols = reader.read(reader.columns, a, b)
+            writer.write({TIME_COLUMN: cols[TIME_COLUMN], "valid": cols["valid"], "D": cols["D"],
+                          **{name: MODELS[name].predict(cols, f.coefficients) for name, f in fits.items()}})
     return out
 
 
 STAGE = Stage(
     name=NAME,
     version=VERSION,
-    reads=(f"filter/{FILTERED}", f"sync/{ALIGNED}"),
+    reads=(f"filter/{FILTERED}", f"sync/{ALIGNED}", f"sync/{CLOCK}"),
     writes=(f"{NAME}/{PREDICTED}",),
     func=run,
     description="OLS fits of D3/D2/D1 with HAC intervals, peaks and CerrD, exceedances, analytic coefficients",

@@ -71,9 +71,15 @@ class PredictParams(_Section):
     filter: FilterParams = FilterParams()
 
 
-class Params(_Section):
-    """All stage parameters. Sections are named after their stage."""
+class PipelineParams(_Section):
+    memory_mb: float = Field(1024.0, ge=256, description="memory a run may take (MB): it sets the size of the "
+                                                          "blocks a long run is processed in; no result depends on it")
 
+
+class Params(_Section):
+    """All stage parameters. Sections are named after their stage; ``pipeline`` holds what no stage's result depends on."""
+
+    pipeline: PipelineParams = PipelineParams()
     ingest: IngestParams = IngestParams()
     sync: SyncParams = SyncParams()
     filter: FilterParams = FilterParams()
@@ -85,5 +91,6 @@ class Params(_Section):
 class PredictPipelineParams(_Section):
     """Parameters of `fieldtest predict`: ingest, then predict."""
 
+    pipeline: PipelineParams = PipelineParams()
     ingest: IngestParams = IngestParams(only=("posture",))
     predict: PredictParams

@@ -3,29 +3,35 @@
 from __future__ import annotations
 
 import datetime as dt
+from collections import Counter
 
 import numpy as np
 
 from fieldtest.core import indices
-from fieldtest.core.clean import bridge_limit_s, hampel, resample, uniform_grid
-from fieldtest.core.dsp import lowpass_valid
+from fieldtest.core.blocks import block_rows, median, spans
+from fieldtest.core.clean import bridge_span_s, grid_span, hampel, resample
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.core.sync import (
     ClockMap,
-    physical_lag,
+    lag_from,
+    lag_products,
     rising_edges,
     sync_by_pulse,
     sync_by_start,
     sync_by_xcorr,
 )
 from fieldtest.errors import StageError, SyncError
-from fieldtest.io.store import read_table, write_table
+from fieldtest.io.blocks import TableReader, TableWriter
+from fieldtest.io.store import write_json
 from fieldtest.stages.base import RunContext, Stage, StageOutput
+from fieldtest.stages.blocked import Source, lowpassed_blocks
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
-NAME, VERSION = "sync", 3
+NAME, VERSION = "sync", 4
 ALIGNED = "aligned.parquet"
+#: The clock map, with the physical lag measured on the aligned table (fit reads it).
+CLOCK = "clock.json"
 
 #: Index columns computed on the grid, and their units.
 INDEX_UNITS = {"D": "1", "D_static": "1", "unloading": "1", "QP_lee": "1", "QP_wind": "1",
@@ -51,9 +57,14 @@ def zone_hint(offset_s: float | None) -> str | None:
             "local time? Set 'timezone' in run.toml (for the run, or for one source)")
 
 
-def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams) -> tuple[dict, dict[str, int]]:
-    """Hampel-despike every angle and length signal; returns the cleaned signals and spike counts."""
-    out, counts = dict(posture), {}
+def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams, *, counts: Counter | None = None,
+            count_rows: tuple[int, int] | None = None) -> tuple[dict, dict[str, int]]:
+    """Hampel-despike every angle and length signal; returns the cleaned signals and spike counts.
+
+    A block read with a margin counts only the spikes in its rows ``count_rows`` (and adds
+    them to ``counts``), so no spike is counted twice where blocks meet.
+    """
+    out, found = dict(posture), {}
     for name, values in posture.items():
         unit = units.get(name)
         if unit not in ("deg", "m"):
@@ -62,18 +73,33 @@ def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams
         cleaned, spikes = hampel(values, half_window=p.despike_half_window, n_sigma=p.despike_n_sigma,
                                  min_deviation=floor)
         out[name] = cleaned
+        if count_rows is not None:
+            spikes = spikes[count_rows[0]: count_rows[1]]
         if spikes.any():
-            counts[name] = int(spikes.sum())
-    return out, counts
+            found[name] = int(spikes.sum())
+    if counts is not None:
+        counts.update(found)
+    return out, found
 
 
-def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_side: str, params: SyncParams
-          ) -> tuple[ClockMap, dict, dict, dict[str, int]]:
-    """Find the clock map. Returns it, both sources in the leeward frame (posture despiked), and the spike counts."""
-    t_w, t_p = wheelset[TIME_COLUMN], posture[TIME_COLUMN]
-    lee_w = indices.leeward_frame({k: v for k, v in wheelset.items() if k != TIME_COLUMN}, leeward_side)
-    lee_p = indices.leeward_frame({k: v for k, v in posture.items() if k != TIME_COLUMN}, leeward_side)
-    lee_p, spikes = despike(lee_p, p_meta["units"], params)
+def _edges(src: Source, *, falling: bool = False) -> np.ndarray:
+    """The pulse edges of a source's ``sync_V``, found block by block as in the whole record."""
+    lo, hi = src.value_range("sync_V")
+    if not hi - lo > 0:
+        return np.empty(0)
+    threshold, step = (lo + hi) / 2, src.median_step()
+    found = [rising_edges(c[TIME_COLUMN], c["sync_V"], threshold=threshold, falling=falling, median_step=step)
+             for _, c in src.blocks([TIME_COLUMN, "sync_V"])]
+    return np.concatenate(found)
+
+
+def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side: str, params: SyncParams
+               ) -> ClockMap:
+    """The map from the posture clock to the wheelset clock: by the pulse, else cross-correlation, else stamps.
+
+    The pulse is found block by block. Cross-correlation reads the loads, roll and lateral of
+    the whole record (about 50 MB per hour of 260 Hz logs).
+    """
     start_w, start_p = _start(w_meta), _start(p_meta)
     warnings = []
     if start_w and start_p:
@@ -85,21 +111,27 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
         warnings.append("a start stamp is missing: searching around a zero offset")
     fs = params.grid_rate_hz
     clock, errors = None, []
-    if "sync_V" in lee_w and "sync_V" in lee_p:
+    if "sync_V" in w.reader.columns and "sync_V" in p.reader.columns:
         try:
-            clock = sync_by_pulse(rising_edges(t_w, lee_w["sync_V"]), rising_edges(t_p, lee_p["sync_V"]),
-                                  coarse_offset_s=coarse or 0.0, search_s=params.search_s, sfreq_hz=fs,
-                                  max_drift_ppm=params.max_drift_ppm,
-                                  falling_w=rising_edges(t_w, lee_w["sync_V"], falling=True),
-                                  falling_p=rising_edges(t_p, lee_p["sync_V"], falling=True))
+            clock = sync_by_pulse(_edges(w), _edges(p), coarse_offset_s=coarse or 0.0, search_s=params.search_s,
+                                  sfreq_hz=fs, max_drift_ppm=params.max_drift_ppm,
+                                  falling_w=_edges(w, falling=True), falling_p=_edges(p, falling=True))
         except SyncError as exc:
             errors.append(f"pulse: {exc.message}")
     if clock is None:
+        loads = [c for c in w.reader.columns if c.startswith("P_")]
+        wheelset = w.read([TIME_COLUMN, *loads], 0, w.n)
+        lee_w = indices.leeward_frame({k: v for k, v in wheelset.items() if k != TIME_COLUMN}, leeward_side)
+        motion_cols = [c for c in ("roll_deg", "lateral_m") if c in p.reader.columns]
+        posture = p.read([TIME_COLUMN, *motion_cols], 0, p.n)
+        lee_p, _ = despike(indices.leeward_frame({k: posture[k] for k in motion_cols}, leeward_side),
+                           p_meta["units"], params)
         D, ok = indices.overturning(lee_w["P_lee_N"], lee_w["P_wind_N"], min_load_fraction=params.min_load_fraction)
-        motion = {k: lee_p[k] for k in ("roll_deg", "lateral_m") if k in lee_p}
+        t_w = wheelset[TIME_COLUMN]
         try:
-            clock = sync_by_xcorr(t_w[ok], D[ok], t_p, motion, coarse_offset_s=coarse or 0.0, search_s=params.search_s,
-                                  sfreq_hz=fs, window_s=params.xcorr_window_s, max_drift_ppm=params.max_drift_ppm)
+            clock = sync_by_xcorr(t_w[ok], D[ok], posture[TIME_COLUMN], lee_p, coarse_offset_s=coarse or 0.0,
+                                  search_s=params.search_s, sfreq_hz=fs, window_s=params.xcorr_window_s,
+                                  max_drift_ppm=params.max_drift_ppm)
         except SyncError as exc:
             errors.append(f"xcorr: {exc.message}")
     if clock is None:
@@ -108,83 +140,188 @@ def align(wheelset: dict, w_meta: dict, posture: dict, p_meta: dict, *, leeward_
         except SyncError as exc:
             raise SyncError("; ".join([*errors, exc.message]), hint=zone_hint(coarse)) from exc
     clock.warnings = warnings + [f"sync fell back past {e}" for e in errors] + clock.warnings
-    return clock, lee_w, lee_p, spikes
+    return clock
+
+
+class _Resampler:
+    """One source, in the leeward frame (posture despiked), resampled onto grid blocks."""
+
+    def __init__(self, src: Source, units: dict[str, str], *, leeward_side: str, params: SyncParams,
+                 despiked: bool) -> None:
+        self.src, self.units, self.leeward_side, self.params = src, units, leeward_side, params
+        self.columns = [c for c in src.reader.columns if c != TIME_COLUMN]
+        self.limit = bridge_span_s(src.median_step(), params.max_gap_samples)
+        # a sample's spike test looks at medians up to two half-windows away
+        self.margin = 2 * params.despike_half_window + 1 if despiked else 0
+        self.spikes: Counter[str] = Counter()
+        self._counted = 0  # rows whose spikes are counted
+
+    def onto(self, grid: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        i, j = self.src.rows_around(float(grid[0]), float(grid[-1]))
+        lo, hi = max(0, i - self.margin), min(self.src.n, j + self.margin)
+        raw = self.src.read([TIME_COLUMN, *self.columns], lo, hi)
+        lee = indices.leeward_frame({k: raw[k] for k in self.columns}, self.leeward_side)
+        if self.margin:
+            cleaned, _ = despike(lee, self.units, self.params, counts=self.spikes,
+                                 count_rows=(max(i, self._counted) - lo, j - lo))
+            self._counted = max(self._counted, j)
+            lee = cleaned
+        cut = slice(i - lo, j - lo)
+        return resample(raw[TIME_COLUMN][cut], {k: v[cut] for k, v in lee.items()}, grid, max_gap_s=self.limit)
+
+
+class _Grid:
+    """The resampled grid between the two passes: held when it is one block, else a temporary table."""
+
+    def __init__(self, path, single: bool) -> None:
+        self.path, self.single = path, single
+        self.blocks: list[dict[str, np.ndarray]] = []
+        self._writer = None if single else TableWriter(path, {}).__enter__()
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        if self.single:
+            self.blocks.append(cols)
+        else:
+            self._writer.write(cols)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.__exit__(None, None, None)
+            self._reader = TableReader(self.path)
+
+    def read(self, columns: list[str] | None, spans_: list[tuple[int, int]]):
+        if self.single:
+            yield from ({c: b[c] for c in (columns or b)} for b in self.blocks)
+            return
+        for a, b in spans_:
+            yield self._reader.read(columns or self._reader.columns, a, b)
+
+    def remove(self) -> None:
+        self.blocks.clear()
+        if not self.single:
+            self.path.unlink(missing_ok=True)
 
 
 def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     store = ctx.store
     if "wheelset" not in ctx.config.sources:
         raise StageError("this run has no wheelset source; only `fieldtest predict` can process posture-only runs")
-    wheelset, w_meta = read_table(store.path("ingest", "wheelset.parquet"))
-    posture, p_meta = read_table(store.path("ingest", "posture.parquet"))
-    clock, lee_w, lee_p, spikes = align(wheelset, w_meta, posture, p_meta, leeward_side=ctx.config.leeward_side,
-                                        params=params)
+    w_reader = TableReader(store.path("ingest", "wheelset.parquet"))
+    p_reader = TableReader(store.path("ingest", "posture.parquet"))
+    w_meta, p_meta = w_reader.meta, p_reader.meta
+    block = block_rows(ctx.memory_mb, len(w_reader.columns) + len(p_reader.columns) + len(INDEX_UNITS) + 2)
+    lee = ctx.config.leeward_side
+    clock = find_clock(Source(w_reader, block=block), w_meta, Source(p_reader, block=block), p_meta,
+                       leeward_side=lee, params=params)
     out = StageOutput(warnings=list(clock.warnings))
-    if spikes:
-        out.warnings.append("posture: removed " + ", ".join(f"{n} spike(s) in {k}" for k, n in spikes.items()))
 
     fs = params.grid_rate_hz
-    t_w = wheelset[TIME_COLUMN]
-    t_pw = clock.to_wheelset(posture[TIME_COLUMN])
-    start, end = max(t_w[0], t_pw[0]), min(t_w[-1], t_pw[-1])
+    w_src = Source(w_reader, block=block)
+    p_src = Source(p_reader, block=block, to_wheelset=clock.to_wheelset)
+    start, end = max(w_src.first_s, p_src.first_s), min(w_src.last_s, p_src.last_s)
     if end - start < 1.0:
-        raise SyncError(f"the posture log ({t_pw[0]:.1f}–{t_pw[-1]:.1f} s on the wheelset clock) and the wheelset log "
-                        f"({t_w[0]:.1f}–{t_w[-1]:.1f} s) do not overlap by at least 1 s after {clock.method} sync",
-                        hint=zone_hint(clock.offset_s))
-    grid = uniform_grid(start, end, sfreq_hz=fs)
+        raise SyncError(f"the posture log ({p_src.first_s:.1f}–{p_src.last_s:.1f} s on the wheelset clock) and the "
+                        f"wheelset log ({w_src.first_s:.1f}–{w_src.last_s:.1f} s) do not overlap by at least 1 s "
+                        f"after {clock.method} sync", hint=zone_hint(clock.offset_s))
+    first, n_grid = grid_span(start, end, sfreq_hz=fs)
+    blocks = spans(n_grid, block)
     # gaps are bridged up to max_gap_samples of each source's own samples, whatever its rate
-    w_grid, w_valid = resample(t_w, lee_w, grid, max_gap_s=bridge_limit_s(t_w, params.max_gap_samples))
-    p_grid, p_valid = resample(t_pw, lee_p, grid, max_gap_s=bridge_limit_s(t_pw, params.max_gap_samples))
-    valid = w_valid & p_valid
-    cols = {**w_grid, **p_grid}
+    w_res = _Resampler(w_src, w_meta["units"], leeward_side=lee, params=params, despiked=False)
+    p_res = _Resampler(p_src, p_meta["units"], leeward_side=lee, params=params, despiked=True)
+    grid = _Grid(store.path(NAME, ".grid.tmp.parquet"), single=len(blocks) == 1)
+    try:
+        for a, b in blocks:
+            g = np.arange(first + a, first + b) / fs
+            w_grid, w_valid = w_res.onto(g)
+            p_grid, p_valid = p_res.onto(g)
+            grid.add({TIME_COLUMN: g, "valid": w_valid & p_valid, **w_grid, **p_grid})
+        grid.close()
+        spikes = dict(p_res.spikes)
+        if spikes:
+            out.warnings.append("posture: removed " + ", ".join(f"{n} spike(s) in {k}" for k, n in spikes.items()))
+        # the medians of the total load, over the whole record
+        ref = median(lambda: (c["P_lee_N"] + c["P_wind_N"] for c in grid.read(["P_lee_N", "P_wind_N"], blocks)))
 
-    D, ok = indices.overturning(cols["P_lee_N"], cols["P_wind_N"], min_load_fraction=params.min_load_fraction)
-    undefined = int(np.count_nonzero(valid & ~ok))
-    if undefined:
-        out.warnings.append(f"P_L + P_W is below {params.min_load_fraction:.0%} of its median at {undefined} sample(s): "
-                            "D is undefined there and those samples are invalid")
+        def defined_loads():
+            for c in grid.read(["valid", "P_lee_N", "P_wind_N"], blocks):
+                total = c["P_lee_N"] + c["P_wind_N"]
+                _, ok = indices.overturning(c["P_lee_N"], c["P_wind_N"], min_load_fraction=params.min_load_fraction,
+                                            reference_load=ref)
+                yield np.where(c["valid"].astype(bool) & ok, total, np.nan)
+
+        static_load = median(defined_loads)
+        names = indices.leeward_frame({c: np.empty(0) for c in (*w_res.columns, *p_res.columns)}, lee)
+        vehicle = run_vehicle(ctx) if all(k in names for k in DEFLECTIONS) else None
+        if vehicle is None and all(k in names for k in DEFLECTIONS):
+            out.notes.append("deflections are logged but run.toml names no vehicle: the posture from deflections "
+                             "is skipped")
+        units = {**w_meta["units"], **p_meta["units"]}
+        meta = {"sync_method": clock.method, "grid_rate_hz": fs, "leeward_side": lee,
+                "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
+        counts = Counter()
+        with TableWriter(store.path(NAME, ALIGNED), meta) as writer:
+            for cols in grid.read(None, blocks):
+                cols = dict(cols)
+                cols["valid"] = cols["valid"].astype(bool)
+                _indices(cols, ref=ref, static_load=static_load, vehicle=vehicle, params=params, counts=counts)
+                writer.write(cols)
+            writer.meta["units"] = {TIME_COLUMN: "s", "valid": "bool",
+                                    **{k: _unit(k, units) for k in cols if k not in (TIME_COLUMN, "valid")}}
+    finally:
+        grid.remove()
+    if counts["undefined"]:
+        out.warnings.append(f"P_L + P_W is below {params.min_load_fraction:.0%} of its median at {counts['undefined']} "
+                            "sample(s): D is undefined there and those samples are invalid")
+    if clock.method == "pulse" and counts["valid"] > 10 * fs:
+        clock.physical_lag_s = _physical_lag(TableReader(store.path(NAME, ALIGNED)), block=block, sfreq_hz=fs)
+    write_json(store.path(NAME, CLOCK), {**clock.to_dict(), "details": clock.details})
+
+    n_invalid = n_grid - counts["valid"]
+    if n_invalid:
+        out.warnings.append(f"{n_invalid} of {n_grid} grid samples ({n_invalid / n_grid:.1%}) are invalid "
+                            "(gaps, or outside a log) and are excluded from every later stage")
+    out.results["sync"] = clock.to_dict()
+    out.results["quality"] = {"spikes_removed": spikes, "invalid_samples": n_invalid, "grid_samples": n_grid,
+                              "sync_details": clock.details, "static_load_N": static_load}
+    return out
+
+
+#: Suspension deflections in the leeward frame, from which the posture is also computed.
+DEFLECTIONS = ("dz_sec_lee_m", "dz_sec_wind_m", "dz_pri_lee_m", "dz_pri_wind_m", "dy_sec_m", "dy_pri_m")
+
+
+def _indices(cols: dict[str, np.ndarray], *, ref: float, static_load: float, vehicle, params: SyncParams,
+             counts: Counter) -> None:
+    """The safety indices of one grid block, in place; ``valid`` loses the samples where D is undefined."""
+    D, ok = indices.overturning(cols["P_lee_N"], cols["P_wind_N"], min_load_fraction=params.min_load_fraction,
+                                reference_load=ref)
+    valid = cols["valid"]
+    counts["undefined"] += int(np.count_nonzero(valid & ~ok))
     valid &= ok
-    static_load = float(np.nanmedian(cols["P_lee_N"][valid] + cols["P_wind_N"][valid])) if valid.any() else np.nan
+    counts["valid"] += int(np.count_nonzero(valid))
+    n = valid.size
     cols["D"] = D
     cols["D_static"] = indices.overturning_static(cols["P_lee_N"], cols["P_wind_N"], static_load=static_load) \
-        if np.isfinite(static_load) and static_load > 0 else np.full(grid.size, np.nan)
+        if np.isfinite(static_load) and static_load > 0 else np.full(n, np.nan)
     cols["unloading"] = indices.unloading(cols["P_lee_N"], cols["P_wind_N"])
     for side in ("lee", "wind"):
         if f"Q_{side}_N" in cols:
             cols[f"QP_{side}"] = indices.derailment(cols[f"Q_{side}_N"], cols[f"P_{side}_N"],
                                                     min_load=params.min_load_fraction * static_load / 2)
-    defl = ("dz_sec_lee_m", "dz_sec_wind_m", "dz_pri_lee_m", "dz_pri_wind_m", "dy_sec_m", "dy_pri_m")
-    if all(k in cols for k in defl):
-        vehicle = run_vehicle(ctx)
-        if vehicle is None:
-            out.notes.append("deflections are logged but run.toml names no vehicle: the posture from deflections "
-                             "is skipped")
-        else:
-            g = vehicle.geometry
-            cols["roll_from_deflections_deg"], cols["lateral_from_deflections_m"] = indices.posture_from_deflections(
-                *(cols[k] for k in defl), b_S_m=g.secondary_semi_spacing_m, b_P_m=g.primary_semi_spacing_m)
+    if vehicle is not None and all(k in cols for k in DEFLECTIONS):
+        g = vehicle.geometry
+        cols["roll_from_deflections_deg"], cols["lateral_from_deflections_m"] = indices.posture_from_deflections(
+            *(cols[k] for k in DEFLECTIONS), b_S_m=g.secondary_semi_spacing_m, b_P_m=g.primary_semi_spacing_m)
 
-    if clock.method == "pulse" and valid.sum() > 10 * fs:
-        d_f, v1 = lowpass_valid(D, valid, sfreq_hz=fs, cutoff_hz=2.0)
-        r_f, v2 = lowpass_valid(cols["roll_deg"], valid, sfreq_hz=fs, cutoff_hz=2.0)
-        both = v1 & v2
-        clock.physical_lag_s = physical_lag(grid[both], d_f[both], r_f[both], sfreq_hz=fs)
 
-    n_invalid = int(grid.size - valid.sum())
-    if n_invalid:
-        out.warnings.append(f"{n_invalid} of {grid.size} grid samples ({n_invalid / grid.size:.1%}) are invalid "
-                            "(gaps, or outside a log) and are excluded from every later stage")
-    units = {**w_meta["units"], **p_meta["units"]}
-    col_units = {TIME_COLUMN: "s", "valid": "bool", **{k: _unit(k, units) for k in cols}}
-    meta = {"units": col_units,
-            "sync": clock.to_dict(), "sync_details": clock.details, "grid_rate_hz": fs,
-            "leeward_side": ctx.config.leeward_side,
-            "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
-    write_table(store.path(NAME, ALIGNED), {TIME_COLUMN: grid, "valid": valid, **cols}, meta)
-    out.results["sync"] = clock.to_dict()
-    out.results["quality"] = {"spikes_removed": spikes, "invalid_samples": n_invalid, "grid_samples": int(grid.size),
-                              "sync_details": clock.details, "static_load_N": static_load}
-    return out
+def _physical_lag(aligned: TableReader, *, block: int, sfreq_hz: float) -> float:
+    """The lag of D behind roll, both low-passed at 2 Hz, over the samples where both are valid."""
+    products = lag_products(sfreq_hz=sfreq_hz)
+    for _, _, filtered, ok, _ in lowpassed_blocks(aligned, {"D": 2.0, "roll_deg": 2.0}, block=block,
+                                                  sfreq_hz=sfreq_hz):
+        both = ok["D"] & ok["roll_deg"]
+        products.add(filtered["D"][both], filtered["roll_deg"][both])
+    return lag_from(products, sfreq_hz=sfreq_hz)
 
 
 def _unit(name: str, units: dict[str, str]) -> str:
@@ -196,7 +333,7 @@ STAGE = Stage(
     name=NAME,
     version=VERSION,
     reads=("ingest/wheelset.parquet", "ingest/posture.parquet"),
-    writes=(f"{NAME}/{ALIGNED}",),
+    writes=(f"{NAME}/{ALIGNED}", f"{NAME}/{CLOCK}"),
     func=run,
     description="clock sync (pulse, xcorr or stamps), Hampel despike, uniform grid with gaps marked, indices",
 )

@@ -1,0 +1,177 @@
+"""Working through a long record in blocks: their size, and statistics that need the whole record.
+
+A run is processed in blocks of rows whose size is set by the memory budget
+(``pipeline.memory_mb``), never by the duration. Whatever needs the whole record is
+computed from what the blocks pass on, exactly: a median by radix selection over repeated
+passes, lagged cross-products by carrying the last samples of each block into the next.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+
+import numpy as np
+from scipy import signal as sp_signal
+
+#: Memory the libraries and the interpreter take whatever the run (measured on a one-minute run).
+FIXED_MB = 320
+#: Working copies of a block's columns a stage makes (read, intermediate results, written).
+COPIES = 6
+#: No block is shorter than this many rows (16 s at 260 Hz); a block size is a multiple of it.
+MIN_ROWS = 4096
+
+
+def block_rows(memory_mb: float, n_columns: int) -> int:
+    """Rows per block so that ``n_columns`` float64 columns and their working copies fit ``memory_mb``.
+
+    Below about ``FIXED_MB`` + 16 MB the blocks stay at their smallest, a few tens of seconds.
+    """
+    budget = max(memory_mb - FIXED_MB, 16) * 2**20
+    rows = int(budget // (max(n_columns, 1) * 8 * COPIES))
+    return max(MIN_ROWS, rows - rows % 4096)
+
+
+def spans(n: int, block: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` of consecutive blocks covering ``n`` rows."""
+    return [(a, min(a + block, n)) for a in range(0, max(n, 0), block)] or [(0, 0)]
+
+
+def _keys(x: np.ndarray) -> np.ndarray:
+    """Unsigned keys that sort as the floats do (no NaN)."""
+    bits = np.ascontiguousarray(x, dtype=np.float64).view(np.uint64)
+    neg = (bits >> np.uint64(63)).astype(bool)
+    return np.where(neg, ~bits, bits | np.uint64(1 << 63))
+
+
+def _from_key(key: int) -> float:
+    top = 1 << 63
+    bits = key ^ top if key & top else ~key & (2**64 - 1)
+    return float(np.array([bits], dtype=np.uint64).view(np.float64)[0])
+
+
+def _select(chunks: Callable[[], Iterable[np.ndarray]], k: int, gather: int) -> float:
+    """The ``k``-th smallest (0-based) finite value over the chunks: each pass fixes 16 more bits of
+    its key, until the values that share the fixed bits are few enough to sort."""
+    prefix, fixed = 0, 0  # the wanted key's top ``fixed`` bits are those of ``prefix``
+    while fixed < 64:
+        shift = 64 - fixed - 16
+        counts = np.zeros(1 << 16, dtype=np.int64)
+        found: list[np.ndarray] | None = []
+        n_in = 0
+        for c in chunks():
+            keys = _keys(c[np.isfinite(c)])
+            if fixed:
+                keys = keys[(keys >> np.uint64(64 - fixed)) == np.uint64(prefix >> (64 - fixed))]
+            n_in += keys.size
+            if found is not None:
+                found = found + [keys] if n_in <= gather else None
+            counts += np.bincount(((keys >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.int64),
+                                  minlength=1 << 16)
+        if found is not None:
+            return _from_key(int(np.sort(np.concatenate(found))[k]))
+        cum = np.cumsum(counts)
+        d = int(np.searchsorted(cum, k, side="right"))
+        k -= int(cum[d - 1]) if d else 0
+        prefix |= d << shift
+        fixed += 16
+    return _from_key(prefix)
+
+
+def median(chunks: Callable[[], Iterable[np.ndarray]], *, gather: int = 1 << 22) -> float:
+    """``np.median`` of the finite values of every chunk, exactly, holding at most ``gather`` of them.
+
+    ``chunks`` is called once per pass and must give the same chunks each time. A record with
+    at most ``gather`` finite values takes one pass; a longer one a few more (16 bits of the
+    value's binary key are fixed per pass). NaN when there is no finite value.
+    """
+    n, kept = 0, []
+    for c in chunks():
+        f = c[np.isfinite(c)]
+        n += f.size
+        if n <= gather:
+            kept.append(f)
+    if n == 0:
+        return float("nan")
+    if n <= gather:
+        return float(np.median(np.concatenate(kept)))
+    kept.clear()
+    upper = _select(chunks, n // 2, gather)
+    if n % 2:
+        return upper
+    return float(np.mean([_select(chunks, n // 2 - 1, gather), upper]))
+
+
+class LaggedProducts:
+    """``Σ_n ref[n + k]·sig[n]`` for every lag ``|k| ≤ H`` over a series given in consecutive chunks.
+
+    Each chunk's products with the last ``H`` samples before it are added, so the sums equal
+    those over the whole series. Also keeps what a normalised correlation needs: the sums,
+    sums of squares, and the first and last ``H`` samples of both series.
+    """
+
+    def __init__(self, max_lag: int) -> None:
+        self.H = int(max_lag)
+        self.lags = np.arange(-self.H, self.H + 1)
+        self.products = np.zeros(self.lags.size)
+        self.n = 0
+        self.sums = np.zeros(2)
+        self.squares = np.zeros(2)
+        self._tail = (np.empty(0), np.empty(0))
+        self._head: tuple[np.ndarray, np.ndarray] | None = None
+
+    def add(self, ref: np.ndarray, sig: np.ndarray) -> None:
+        ref, sig = np.asarray(ref, dtype=float), np.asarray(sig, dtype=float)
+        if ref.size == 0:
+            return
+        t_ref, t_sig = self._tail
+        T = t_ref.size
+        ref_ext, sig_ext = np.concatenate([t_ref, ref]), np.concatenate([t_sig, sig])
+        H = self.H
+        # k >= 0: ref is the later sample, in this chunk; its partner sig[i - k] may sit in the tail
+        z = sp_signal.correlate(sig_ext, ref, mode="full", method="auto")
+        lag0 = ref.size - 1  # z[lag0 + l] pairs sig_ext[n + l] with ref[n]
+        k = np.arange(0, H + 1)
+        ok = (T - k >= -(ref.size - 1))
+        self.products[H + k[ok]] += z[lag0 + T - k[ok]]
+        # k < 0: sig is the later sample, in this chunk; its partner ref[j + k] may sit in the tail
+        z = sp_signal.correlate(ref_ext, sig, mode="full", method="auto")
+        lag0 = sig.size - 1
+        k = np.arange(1, H + 1)
+        ok = (T - k >= -(sig.size - 1))
+        self.products[H - k[ok]] += z[lag0 + T - k[ok]]
+        self.n += ref.size
+        self.sums += (ref.sum(), sig.sum())
+        self.squares += (np.dot(ref, ref), np.dot(sig, sig))
+        if self._head is None or self._head[0].size < H:
+            h = (np.empty(0), np.empty(0)) if self._head is None else self._head
+            self._head = (np.concatenate([h[0], ref])[:H], np.concatenate([h[1], sig])[:H])
+        self._tail = (ref_ext[-H:] if H else ref_ext[:0], sig_ext[-H:] if H else sig_ext[:0])
+
+    def correlation(self) -> np.ndarray:
+        """The correlation of ``ref[n + k]`` with ``sig[n]`` per lag, as :func:`numpy.corrcoef` would
+        normalise the whole series (global means and standard deviations), divided by each lag's overlap."""
+        n = self.n
+        mean = self.sums / n
+        std = np.sqrt(np.maximum(self.squares / n - mean**2, 0.0))
+        std = np.where(std > 0, std, 1.0)
+        (h_ref, h_sig), (t_ref, t_sig) = self._head, self._tail
+        out = np.full(self.lags.size, -np.inf)
+        for i, k in enumerate(self.lags):
+            if abs(k) >= n:
+                continue
+            if k >= 0:  # ref[k:], sig[:n-k]
+                s_ref = self.sums[0] - h_ref[:k].sum()
+                s_sig = self.sums[1] - (t_sig[t_sig.size - k:].sum() if k else 0.0)
+            else:  # ref[:n+k], sig[-k:]
+                s_ref = self.sums[0] - t_ref[t_ref.size + k:].sum()
+                s_sig = self.sums[1] - h_sig[:-k].sum()
+            m = n - abs(k)
+            cov = self.products[i] - mean[1] * s_ref - mean[0] * s_sig + m * mean[0] * mean[1]
+            out[i] = cov / (std[0] * std[1]) / m
+        return out
+
+
+def carry_blocks(n: int, block: int, overlap: int) -> Iterator[tuple[int, int, int, int]]:
+    """``(lo, a, b, hi)`` per block: the block's own rows ``[a, b)`` inside the rows read ``[lo, hi)``."""
+    for a, b in spans(n, block):
+        yield max(0, a - overlap), a, b, min(n, b + overlap)

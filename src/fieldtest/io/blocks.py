@@ -1,0 +1,128 @@
+"""Parquet artefacts read and written in blocks of rows, so a long run never sits in memory whole.
+
+A :class:`TableReader` reads any row range of an artefact, touching only the row groups
+that hold it; a :class:`TableWriter` appends blocks as row groups and replaces the target
+atomically when it is closed without error (an interrupted stage leaves no artefact that
+looks complete). A table written in one block goes through :func:`write_table`, so it is
+also handed to the next stage in memory; a table of many blocks is not, by design: the
+hand-off must not hold what the block size is there to bound.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fieldtest.errors import StageError
+from fieldtest.io.store import HELD, META_KEY, atomic_path, dumps_json, read_table_meta, write_table
+
+#: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
+#: block read touches little more than it needs.
+ROW_GROUP = 2**17
+
+
+class TableReader:
+    """Row ranges of one Parquet artefact (from memory when this process holds it whole)."""
+
+    def __init__(self, path: Path) -> None:
+        import pyarrow.parquet as pq
+
+        if not path.is_file():
+            raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
+        self.path = path
+        self.meta = read_table_meta(path)
+        self._file = pq.ParquetFile(path, pre_buffer=False)
+        md = self._file.metadata
+        self.n_rows = md.num_rows
+        self.columns = self._file.schema_arrow.names
+        sizes = [md.row_group(i).num_rows for i in range(md.num_row_groups)]
+        self._starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+    def read(self, columns: list[str], start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+        """Rows ``[start, stop)`` of ``columns`` as float or bool arrays (own copies when sliced)."""
+        stop = self.n_rows if stop is None else min(stop, self.n_rows)
+        start = max(0, start)
+        if start == 0 and stop == self.n_rows:
+            held = HELD.get(self.path, columns)
+            if held is not None:
+                return held[0]
+        if stop <= start:
+            return {c: np.empty(0) for c in columns}
+        first = int(np.searchsorted(self._starts, start, side="right") - 1)
+        last = int(np.searchsorted(self._starts, stop, side="left"))
+        import pyarrow as pa
+
+        pa.default_memory_pool().release_unused()
+        table = self._file.read_row_groups(list(range(first, last)), columns=columns)
+        offset = start - int(self._starts[first])
+        table = table.slice(offset, stop - start)
+        return {c: table.column(c).to_numpy() for c in columns}
+
+    def column_blocks(self, column: str, block: int, *, overlap: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+        """``(start, values)`` of one column in blocks, each extended by ``overlap`` rows to the right."""
+        for a in range(0, self.n_rows, block):
+            yield a, self.read([column], a, a + block + overlap)[column]
+
+
+class TableWriter:
+    """Blocks of equal-length columns appended to a Parquet artefact with ``meta`` in its metadata.
+
+    Use as a context manager; :meth:`write` takes one block. A table that ends as a single
+    block is written with :func:`write_table` (and so handed on in memory). Metadata may be
+    completed after the blocks (``writer.meta.update(...)``): it is written when the table closes.
+    """
+
+    def __init__(self, path: Path, meta: Mapping[str, Any]) -> None:
+        self.path = path
+        self.meta = dict(meta)
+        self._first: dict[str, np.ndarray] | None = None
+        self._writer = None
+        self._stack = contextlib.ExitStack()
+        self.n_rows = 0
+
+    def __enter__(self) -> TableWriter:
+        return self
+
+    def write(self, columns: Mapping[str, np.ndarray]) -> None:
+        cols = {k: np.asarray(v) for k, v in columns.items()}
+        self.n_rows += len(next(iter(cols.values()))) if cols else 0
+        if self._first is None and self._writer is None:
+            self._first = cols  # held back: it may be the only block
+            return
+        if self._writer is None:
+            self._open(self._first)
+            self._first = None
+        self._append(cols)
+
+    def _open(self, first: dict[str, np.ndarray]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        # the fieldtest metadata goes into the footer at close, once the stage has completed it
+        self._writer = pq.ParquetWriter(tmp, pa.table(first).schema, compression="lz4", use_dictionary=False)
+        self._append(first)
+
+    def _append(self, cols: dict[str, np.ndarray]) -> None:
+        import pyarrow as pa
+
+        self._writer.write_table(pa.table(cols), row_group_size=ROW_GROUP)
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        with self._stack:
+            if exc_type is not None:
+                if self._writer is not None:
+                    self._writer.close()
+                return  # the ExitStack removes the temporary file
+            if self._writer is None:
+                write_table(self.path, self._first or {}, self.meta)
+                return
+            self._writer.add_key_value_metadata({META_KEY.decode(): dumps_json(self.meta)})
+            self._writer.close()
+
+
+__all__ = ["ROW_GROUP", "TableReader", "TableWriter"]

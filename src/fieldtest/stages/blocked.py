@@ -1,0 +1,119 @@
+"""What the stages share to work through a run in blocks: sources read around a grid block,
+and zero-phase low-passes whose block seams change nothing."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterator
+
+import numpy as np
+from scipy import signal as sp_signal
+
+from fieldtest.core.blocks import carry_blocks, median
+from fieldtest.core.dsp import butter_lowpass_sos, lowpass_valid
+from fieldtest.core.signals import TIME_COLUMN
+from fieldtest.io.blocks import TableReader
+
+#: Rows between the entries of a source's sparse time index.
+_INDEX_STEP = 4096
+#: A filter has settled when its impulse response has fallen below this share of its peak.
+_SETTLED = 1e-13
+
+
+@functools.lru_cache(maxsize=32)
+def settle_rows(*, sfreq_hz: float, cutoff_hz: float, order: int) -> int:
+    """Samples after which the low-pass's impulse response is below ``_SETTLED`` of its peak.
+
+    A block read this many samples (plus the edge trim) beyond its own rows on either side
+    is filtered, forward and backward, exactly as the whole record would be to that level.
+    """
+    sos = butter_lowpass_sos(sfreq_hz=sfreq_hz, cutoff_hz=cutoff_hz, order=order)
+    n = int(4 * sfreq_hz / cutoff_hz * order) + 64
+    while True:
+        impulse = np.zeros(n)
+        impulse[0] = 1.0
+        h = np.abs(sp_signal.sosfilt(sos, impulse))
+        above = np.flatnonzero(h > _SETTLED * h.max())
+        if above[-1] < n - 1:
+            return int(above[-1]) + 1
+        n *= 2
+
+
+def lowpass_overlap(*, sfreq_hz: float, cutoffs: list[float], order: int, edge_s: float) -> int:
+    """Rows each block reads beyond its own for :func:`lowpassed_blocks`."""
+    settle = max(settle_rows(sfreq_hz=sfreq_hz, cutoff_hz=c, order=order) for c in cutoffs)
+    return settle + int(round(edge_s * sfreq_hz)) + 2
+
+
+def lowpassed_blocks(reader: TableReader, cutoffs: dict[str, float], *, block: int, sfreq_hz: float, order: int = 4,
+                     edge_s: float = 0.0, extra: tuple[str, ...] = ()
+                     ) -> Iterator[tuple[int, int, dict[str, np.ndarray], dict[str, np.ndarray],
+                                         dict[str, np.ndarray]]]:
+    """Each block's rows ``[a, b)``, its columns low-passed (:func:`lowpass_valid`) with their
+    valid masks, and the ``extra`` columns (plus ``time_s`` and ``valid``) as read.
+
+    Every block is filtered over its rows and an overlap either side, so a valid stretch that
+    crosses a seam is filtered as one: the result equals the whole-record filter (to 1e-13 of
+    full scale, the settling of the filter).
+    """
+    overlap = lowpass_overlap(sfreq_hz=sfreq_hz, cutoffs=list(cutoffs.values()), order=order, edge_s=edge_s)
+    for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
+        cols = reader.read([TIME_COLUMN, "valid", *cutoffs, *(c for c in extra if c not in cutoffs)], lo, hi)
+        valid = cols["valid"].astype(bool)
+        filtered, ok = {}, {}
+        for name, cutoff in cutoffs.items():
+            y, keep = lowpass_valid(cols[name], valid & np.isfinite(cols[name]), sfreq_hz=sfreq_hz,
+                                    cutoff_hz=cutoff, order=order, edge_s=edge_s)
+            filtered[name], ok[name] = y[a - lo: b - lo], keep[a - lo: b - lo]
+        plain = {k: v[a - lo: b - lo] for k, v in cols.items() if k in (TIME_COLUMN, "valid", *extra)}
+        yield a, b, filtered, ok, plain
+
+
+class Source:
+    """An ingest table on the wheelset clock, read in the row ranges a grid block needs."""
+
+    def __init__(self, reader: TableReader, *, block: int, to_wheelset: Callable[[np.ndarray], np.ndarray] | None = None
+                 ) -> None:
+        self.reader, self.block, self.n = reader, block, reader.n_rows
+        self._map = to_wheelset or (lambda t: t)
+        marks = []
+        for _, t in reader.column_blocks(TIME_COLUMN, block):
+            marks.append(self._map(t[::_INDEX_STEP]))  # block is a multiple of the index step
+        self._marks = np.concatenate(marks) if marks else np.empty(0)
+        first = self.read([TIME_COLUMN], 0, 1)[TIME_COLUMN]
+        last = self.read([TIME_COLUMN], self.n - 1, self.n)[TIME_COLUMN]
+        self.first_s, self.last_s = float(first[0]), float(last[0])
+
+    def read(self, columns: list[str], start: int, stop: int) -> dict[str, np.ndarray]:
+        """Rows ``[start, stop)``, with ``time_s`` on the wheelset clock."""
+        out = self.reader.read(columns, start, stop)
+        if TIME_COLUMN in out:
+            out[TIME_COLUMN] = self._map(out[TIME_COLUMN])
+        return out
+
+    def rows_around(self, t0: float, t1: float) -> tuple[int, int]:
+        """``[i, j)``: the rows from the last sample at or before ``t0`` to the first at or after ``t1``."""
+        lo = max(0, int(np.searchsorted(self._marks, t0, side="right")) - 1) * _INDEX_STEP
+        hi = min(self.n, (int(np.searchsorted(self._marks, t1, side="left")) + 1) * _INDEX_STEP)
+        t = self.read([TIME_COLUMN], lo, hi)[TIME_COLUMN]
+        i = lo + max(0, int(np.searchsorted(t, t0, side="right")) - 1)
+        j = lo + min(t.size, int(np.searchsorted(t, t1, side="left")) + 1)
+        return i, j
+
+    def blocks(self, columns: list[str]) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """``(start, columns)`` of consecutive blocks of rows, each with one more row (for steps across seams)."""
+        for a in range(0, self.n, self.block):
+            yield a, self.read(columns, a, min(self.n, a + self.block + 1))
+
+    def median_step(self) -> float:
+        """The median sample step on the wheelset clock, exactly as of the whole time column."""
+        return median(lambda: (np.diff(c[TIME_COLUMN]) for _, c in self.blocks([TIME_COLUMN])))
+
+    def value_range(self, column: str) -> tuple[float, float]:
+        """Lowest and highest finite value of ``column`` (NaN, NaN when there is none)."""
+        lo, hi = np.inf, -np.inf
+        for _, c in self.blocks([column]):
+            v = c[column][np.isfinite(c[column])]
+            if v.size:
+                lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+        return (lo, hi) if lo <= hi else (np.nan, np.nan)
