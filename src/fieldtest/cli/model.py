@@ -68,12 +68,14 @@ def coefficients(vehicle: str, vehicles_dirs: tuple[Path, ...], as_json: bool, v
 @click.option("--limit", type=float, default=0.8, show_default=True, help="|D̂| limit.")
 @click.option("--strict", is_flag=True,
               help="Refuse coefficients from calibration runs that disagree (exit 1) instead of warning.")
+@click.option("--memory-mb", type=click.FloatRange(min=256), default=1024.0, show_default=True,
+              help="Memory a run may take: a long log is processed in blocks that fit it (pipeline.memory_mb).")
 @wait_option
 @json_option
 @verbose_option
 @handle_errors
 def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float, limit: float, strict: bool,
-            wait: bool, as_json: bool, verbose: bool) -> None:
+            memory_mb: float, wait: bool, as_json: bool, verbose: bool) -> None:
     """Estimate D from posture alone, for every run folder under RAW.
 
     Applies calibrated coefficients to the posture log (roll and lateral), low-passed as in
@@ -93,5 +95,6 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
         check_out_dir(raw, out)
         doc = load_coefficients(coefficients_file, strict=strict)  # before anything is written
     with out_lock(out, wait=wait), usage_errors():
-        outcomes = predict_campaign(raw, out, coefficients=doc, warning_level=warning_level, limit=limit)
+        outcomes = predict_campaign(raw, out, coefficients=doc, warning_level=warning_level, limit=limit,
+                                    memory_mb=memory_mb)
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

@@ -117,10 +117,27 @@ def spectral_peak(x: np.ndarray, *, sfreq_hz: float, band_hz: tuple[float, float
     if not (0 <= lo_hz < hi_hz):
         raise SignalError(f"band_hz ({lo_hz:g}, {hi_hz:g}) must satisfy 0 <= low < high")
     f, S = segment_psds(x, sfreq_hz=sfreq_hz, segment_s=segment_s)
-    K = S.shape[0]
-    if K < 2:
+    if S.shape[0] < 2:
         raise SignalError(f"the record ({np.asarray(x).size / sfreq_hz:.1f} s) holds fewer than two segments of "
                           f"{segment_s:g} s; shorten spectrum.peak_segment_s")
+    return peak_of_segments(f, S, band_hz=band_hz, n_next=n_next)
+
+
+def band_bins(f: np.ndarray, band_hz: tuple[float, float]) -> int:
+    """How many of the lowest bins :func:`peak_of_segments` looks at for ``band_hz`` (the band and one more)."""
+    return min(f.size, int(np.searchsorted(f, band_hz[1], side="right")) + 1)
+
+
+def peak_of_segments(f: np.ndarray, S: np.ndarray, *, band_hz: tuple[float, float], n_next: int = 3
+                     ) -> SpectralPeak | None:
+    """:func:`spectral_peak` from the segments' PSDs ``S`` (K × F) at frequencies ``f``.
+
+    Only the first :func:`band_bins` bins are used, so a long record's segments may be kept
+    cut to them.
+    """
+    lo_hz, hi_hz = band_hz
+    f, S = f[: band_bins(f, band_hz)], S[:, : band_bins(f, band_hz)]
+    K = S.shape[0]
     p = S.mean(axis=0)
     lo, hi = int(np.searchsorted(f, lo_hz, side="left")), int(np.searchsorted(f, hi_hz, side="right")) - 1
     maxima = _interior_maxima(p, lo, hi)

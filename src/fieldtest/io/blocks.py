@@ -62,6 +62,20 @@ class TableReader:
         table = table.slice(offset, stop - start)
         return {c: table.column(c).to_numpy() for c in columns}
 
+    def rows_between(self, t0: float, t1: float, *, column: str = "time_s") -> tuple[int, int]:
+        """``[i, j)``: the rows whose ``column`` (increasing) lies in ``[t0, t1]``, read one row group at a time."""
+        i = None
+        for k in range(len(self._starts) - 1):
+            a, b = int(self._starts[k]), int(self._starts[k + 1])
+            t = self.read([column], a, b)[column]
+            if t.size == 0 or t[-1] < t0:
+                continue
+            if i is None:
+                i = a + int(np.searchsorted(t, t0, side="left"))
+            if t[-1] > t1:
+                return i, a + int(np.searchsorted(t, t1, side="right"))
+        return (self.n_rows, self.n_rows) if i is None else (i, self.n_rows)
+
     def column_blocks(self, column: str, block: int, *, overlap: int = 0) -> Iterator[tuple[int, np.ndarray]]:
         """``(start, values)`` of one column in blocks, each extended by ``overlap`` rows to the right."""
         for a in range(0, self.n_rows, block):

@@ -59,6 +59,9 @@ class Spectrum(_Doc):
     clear_peak: bool = Field(description="the peak is at least twice the band's median and falls to half power "
                                          "on both sides inside the band")
     n_segments: int = Field(description="Welch segments averaged")
+    amplitude_spectrum: str = Field(description="what the amplitude spectrum is: 'whole record', or, for a record "
+                                                "longer than spectrum.whole_record_max_s, the mean over how many "
+                                                "segments of how long")
     next_peaks: list[SpectralPeak] = Field(description="the next highest peaks in the band, highest first")
 
 

@@ -83,15 +83,15 @@ def alignment(before: dict, after: dict, *, center_s: float, half_width_s: float
     return to_svg(fig)
 
 
-def time_histories(t: np.ndarray, series: dict[str, np.ndarray], *, limit_D: float, limit_QP: float) -> Image:
-    """Roll, lateral, D with ±limit, and Q/P when present (the paper's Figs. 5, 14, 21)."""
+def time_histories(series: dict[str, tuple[np.ndarray, np.ndarray]], *, limit_D: float, limit_QP: float) -> Image:
+    """Roll, lateral, D with ±limit, and Q/P when present (the paper's Figs. 5, 14, 21); each ``(t, x)``."""
     panels = [("roll", "roll (deg)"), ("lateral", "lateral (mm)"), ("D", "D")]
     if "QP" in series:
         panels.append(("QP", "Q/P"))
     fig, axes = _figure(1.5 * len(panels) + 0.4, len(panels), 1, sharex=True)
     for ax, (key, label) in zip(axes[:, 0], panels, strict=True):
-        y = series[key] * (1000.0 if key == "lateral" else 1.0)
-        _line(ax, t, y, color=COLORS[key])
+        t, y = series[key]
+        _line(ax, t, y * (1000.0 if key == "lateral" else 1.0), color=COLORS[key])
         ax.set_ylabel(label, fontsize=8)
         limit = {"D": limit_D, "QP": limit_QP}.get(key)
         if limit is not None:
@@ -125,38 +125,57 @@ def spectra(freq: np.ndarray, amps: dict[str, np.ndarray], dominant: dict[str, f
     return to_svg(fig)
 
 
-def fit_overlay(t: np.ndarray, D: np.ndarray, predictions: dict[str, np.ndarray], *, zoom_s: float = 5.0) -> Image:
-    """Measured D overlaid with D1, D2 and D3 (Figs. 18, 22), whole run and around the largest |D|."""
+def _models(ax, series: dict[str, tuple[np.ndarray, np.ndarray]], draw) -> None:
+    """Measured D and the models that are there, each ``(t, x)``."""
+    draw(ax, *series["D"], color=COLORS["D"], label="measured D")
+    for name in ("D3", "D2", "D1"):
+        if name in series:
+            draw(ax, *series[name], color=COLORS[name], label=name, alpha=0.85)
+
+
+def _plain(ax, t, y, **kw):
+    ax.plot(t, y, linewidth=0.9, **kw)
+
+
+def fit_overlay(whole: dict[str, tuple[np.ndarray, np.ndarray]], zoom: dict[str, tuple[np.ndarray, np.ndarray]]
+                ) -> Image:
+    """Measured D overlaid with D1, D2 and D3 (Figs. 18, 22): the whole run (usually envelopes) and
+    around the largest |D|. Each series is ``(t, x)``."""
     fig, axes = _figure(4.4, 2, 1)
-    center = float(t[int(np.nanargmax(np.abs(D)))]) if np.isfinite(D).any() else float(t[0])
-    for ax, zoom in ((axes[0, 0], False), (axes[1, 0], True)):
-        sel = (t >= center - zoom_s) & (t <= center + zoom_s) if zoom else slice(None)
-        draw = (lambda a, tt, y, **kw: a.plot(tt, y, linewidth=0.9, **kw)) if zoom else _line  # noqa: E731
-        draw(ax, t[sel], D[sel], color=COLORS["D"], label="measured D")
-        for name in ("D3", "D2", "D1"):
-            if name in predictions:
-                draw(ax, t[sel], predictions[name][sel], color=COLORS[name], label=name, alpha=0.85)
+    _models(axes[0, 0], whole, _line)
+    _models(axes[1, 0], zoom, _plain)
+    for ax in axes[:, 0]:
         ax.set_ylabel("D", fontsize=8)
     axes[1, 0].set_xlabel("time on the wheelset clock (s)", fontsize=8)
     axes[0, 0].legend(fontsize=7, ncols=4, loc="upper right")
     return to_svg(fig)
 
 
-def scatter_and_residuals(t: np.ndarray, D: np.ndarray, D3: np.ndarray, *, max_points: int = 3000) -> Image:
-    """D against D3, and the residual D − D3 against time."""
+def peak_zooms(windows: list[dict[str, tuple[np.ndarray, np.ndarray]]], times_s: list[float]) -> Image:
+    """Measured D and the models around each of the largest peaks (dotted), one panel per peak."""
+    fig, axes = _figure(2.3, 1, len(windows))
+    for i, (ax, series, t0) in enumerate(zip(axes[0, :], windows, times_s, strict=True), 1):
+        _models(ax, series, _plain)
+        ax.axvline(t0, color=COLORS["limit"], linewidth=0.8, linestyle=":")
+        ax.set_title(f"P{i} at {t0:.1f} s", fontsize=8, loc="left")
+        ax.set_xlabel("time (s)", fontsize=8)
+    axes[0, 0].set_ylabel("D", fontsize=8)
+    axes[0, 0].legend(fontsize=6, loc="best")
+    return to_svg(fig)
+
+
+def scatter_and_residuals(D: np.ndarray, D3: np.ndarray, residual: tuple[np.ndarray, np.ndarray]) -> Image:
+    """D against D3 (at most a few thousand of the samples), and the residual D − D3 against time."""
     fig, axes = _figure(2.8, 1, 2)
-    ok = np.isfinite(D) & np.isfinite(D3)
-    idx = np.flatnonzero(ok)
-    idx = idx[:: max(1, idx.size // max_points)]
     ax = axes[0, 0]
-    ax.plot(D3[idx], D[idx], ".", markersize=1.5, color=COLORS["D"], alpha=0.5)
-    lo, hi = np.nanmin(D[ok]), np.nanmax(D[ok])
+    ax.plot(D3, D, ".", markersize=1.5, color=COLORS["D"], alpha=0.5)
+    lo, hi = np.nanmin(D), np.nanmax(D)
     ax.plot([lo, hi], [lo, hi], color=COLORS["limit"], linewidth=0.8)
     ax.set_xlabel("D3", fontsize=8)
     ax.set_ylabel("measured D", fontsize=8)
     ax.set_title("D against D3", fontsize=8, loc="left")
     ax = axes[0, 1]
-    _line(ax, t, np.where(ok, D - D3, np.nan), color="#444444")
+    _line(ax, *residual, color="#444444")
     ax.set_xlabel("time (s)", fontsize=8)
     ax.set_ylabel("D − D3", fontsize=8)
     ax.set_title("residuals", fontsize=8, loc="left")

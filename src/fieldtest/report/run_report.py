@@ -10,14 +10,7 @@ import datetime as dt
 import json
 from pathlib import Path
 
-import numpy as np
-
 from fieldtest import __version__
-from fieldtest.core import indices
-from fieldtest.core.dsp import lowpass_valid
-from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.io.store import read_table, table_columns
-from fieldtest.report import figures
 from fieldtest.report.document import (
     Cell,
     Document,
@@ -29,12 +22,12 @@ from fieldtest.report.document import (
     Section,
     Table,
     cells,
-    numeric,
     interval,
     num,
+    numeric,
 )
+from fieldtest.report.run_figures import MODEL_ORDER, run_figures
 
-MODEL_ORDER = ("D3", "D2", "D1")
 NOT_AVAILABLE = "Not available for this run."
 
 
@@ -48,68 +41,6 @@ def now() -> str:
 
 def _summary(root: Path, stage: str) -> dict:
     return read_json(root / stage / "summary.json") or {}
-
-
-def _optional_table(path: Path, columns: list[str] | None = None):
-    """The artefact's ``columns`` that it has (all when None), or ``(None, {})`` without the file."""
-    if not path.is_file():
-        return None, {}
-    if columns is not None:
-        present = set(table_columns(path))
-        columns = [c for c in columns if c in present]
-    return read_table(path, columns)
-
-
-def _figures(root: Path, results: dict, lee: str, limits: dict, fitted: list[str]) -> dict[str, Image | None]:
-    figs: dict[str, Image | None] = dict.fromkeys(
-        ("alignment", "time_histories", "spectra", "fit_overlay", "scatter", "cerr"))
-    aligned, a_meta = _optional_table(root / "sync" / "aligned.parquet", [TIME_COLUMN, "valid", "D", "roll_deg"])
-    wheel, _ = _optional_table(root / "ingest" / "wheelset.parquet", [TIME_COLUMN, "P_left_N", "P_right_N"])
-    post, _ = _optional_table(root / "ingest" / "posture.parquet", [TIME_COLUMN, "roll_deg"])
-    if aligned is not None and wheel is not None and post is not None:
-        fs = a_meta["grid_rate_hz"]
-        w = indices.leeward_frame(wheel, lee)
-        D_raw, ok_raw = indices.overturning(w["P_lee_N"], w["P_wind_N"])
-        roll_raw = indices.leeward_frame({"roll_deg": post["roll_deg"]}, lee)["roll_deg"]
-        valid = aligned["valid"].astype(bool)
-        smooth = lambda x, ok: lowpass_valid(x, ok & np.isfinite(x), sfreq_hz=fs, cutoff_hz=2.0, edge_s=0.5)[0]  # noqa: E731
-        D_al = smooth(aligned["D"], valid)
-        center = float(aligned[TIME_COLUMN][int(np.nanargmax(np.abs(D_al)))]) if np.isfinite(D_al).any() else 0.0
-        figs["alignment"] = figures.alignment(
-            {"t_D": wheel[TIME_COLUMN], "D": smooth(D_raw, ok_raw),
-             "t_roll": post[TIME_COLUMN], "roll": smooth(roll_raw, np.ones(roll_raw.size, dtype=bool))},
-            {"t_D": aligned[TIME_COLUMN], "D": D_al, "t_roll": aligned[TIME_COLUMN],
-             "roll": smooth(aligned["roll_deg"], valid)}, center_s=center)
-
-    filt, _ = _optional_table(root / "filter" / "filtered.parquet",
-                             [TIME_COLUMN, "valid", "roll_deg", "lateral_m", "D", "QP_lee", "QP_wind"])
-    if filt is not None:
-        ok = filt["valid"].astype(bool)
-        series = {"roll": np.where(ok, filt["roll_deg"], np.nan), "lateral": np.where(ok, filt["lateral_m"], np.nan),
-                  "D": np.where(ok, filt["D"], np.nan)}
-        if "QP_lee" in filt:
-            series["QP"] = np.where(ok, np.fmax(np.abs(filt["QP_lee"]), np.abs(filt.get("QP_wind", filt["QP_lee"]))),
-                                    np.nan)
-        figs["time_histories"] = figures.time_histories(filt[TIME_COLUMN], series, limit_D=limits["D"],
-                                                        limit_QP=limits["derailment"])
-
-    amp, amp_meta = _optional_table(root / "spectrum" / "amplitude.parquet")
-    if amp is not None:
-        freq = amp.pop("freq_hz")
-        dominant = {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()}
-        figs["spectra"] = figures.spectra(freq, amp, dominant, amp_meta.get("units", {}))
-
-    pred, _ = _optional_table(root / "fit" / "predicted.parquet", [TIME_COLUMN, "valid", "D", *MODEL_ORDER])
-    if pred is not None:
-        ok = pred["valid"].astype(bool)
-        D = np.where(ok, pred["D"], np.nan)
-        models = {k: np.where(ok, pred[k], np.nan) for k in MODEL_ORDER if k in pred}
-        figs["fit_overlay"] = figures.fit_overlay(pred[TIME_COLUMN], D, models)
-        if "D3" in models:
-            figs["scatter"] = figures.scatter_and_residuals(pred[TIME_COLUMN], D, models["D3"])
-    if results.get("peaks") and fitted:
-        figs["cerr"] = figures.cerr_bars(results["peaks"], fitted)
-    return figs
 
 
 def _status(status: str) -> Cell:
@@ -178,8 +109,11 @@ def _spectra_section(r: dict, figs: dict) -> Section:
             else:
                 rows.append([Cell(name), Cell("no peak in the band", span=4)])
         blocks.append(Table(rows, ["signal", "dominant (Hz)", "amplitude", "resolution (Hz)", "next peaks (Hz)"]))
+    methods = {s.get("amplitude_spectrum") for s in (r.get("spectra") or {}).values() if s}
+    what = next(iter(methods)) if len(methods) == 1 else "whole record"
+    source = "" if what == "whole record" else f" A long record: each spectrum is the {what}."
     blocks.append(figure_or_note(figs["spectra"], "Single-sided amplitude spectra (Hann window, mean and trend "
-                                 "removed); dotted: the dominant frequency."))
+                                 f"removed); dotted: the dominant frequency.{source}"))
     return Section("spectra", "Spectra", blocks)
 
 
@@ -215,6 +149,7 @@ def _peaks_section(r: dict, models: list[str], figs: dict) -> Section:
                                                                             num(p.get(f"cerr_{m}"), 3))]))
                 for i, p in enumerate(r["peaks"], 1)]
         blocks.append(Table(rows, header))
+        blocks.append(figure_or_note(figs["peak_zooms"], "Measured D and the models 10 s around each peak."))
     blocks.append(figure_or_note(figs["cerr"], "Error coefficient CerrD = (Dᵢ − D)/D at the peaks (Eq. 31)."))
     return Section("peaks", "Peaks", blocks)
 
@@ -277,7 +212,7 @@ def run_document(root: Path) -> Document:
            "leeward_side": "right", "sources": {}, **ingest.get("results", {}).get("run", {})}
     limits = (r.get("safety") or {}).get("limits", {"D": 0.8, "derailment": 0.8, "unloading": 0.65})
     models = [m for m in MODEL_ORDER if m in (r.get("fits") or {})]
-    figs = _figures(root, r, run.get("leeward_side", "right"), limits, models)
+    figs = run_figures(root, r, run.get("leeward_side", "right"), limits, models)
     quality = {"sources": ingest.get("results", {}).get("quality", {}),
                "sync": sync_s.get("results", {}).get("quality", {})}
     stages = [{"name": st, "version": s.get("version"), "params": s.get("params", {})}

@@ -23,7 +23,7 @@ from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
 from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
 from fieldtest.stages.ingest import source_path
-from fieldtest.stages.params import Params, PredictParams, PredictPipelineParams
+from fieldtest.stages.params import Params, PipelineParams, PredictParams, PredictPipelineParams
 from fieldtest.stages.vehicle import run_vehicle
 
 #: Called as ``progress(run_id, stage, status)``, status one of "start", "ran", "skipped", "failed".
@@ -456,10 +456,11 @@ def load_coefficients(path: Path, *, strict: bool = False) -> dict:
 
 
 def predict_campaign(raw: Path, out: Path, *, coefficients: dict, warning_level: float = 0.6,
-                     limit: float = 0.8, **kwargs) -> list[RunOutcome]:
+                     limit: float = 0.8, memory_mb: float = 1024.0, **kwargs) -> list[RunOutcome]:
     """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``,
-    with the coefficients :func:`load_coefficients` read."""
+    with the coefficients :func:`load_coefficients` read, each run within ``memory_mb``."""
     doc = coefficients
-    params = PredictPipelineParams(predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
+    params = PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
+                                   predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
     return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES, **kwargs)
 

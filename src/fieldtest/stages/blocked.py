@@ -4,15 +4,19 @@ and zero-phase low-passes whose block seams change nothing."""
 from __future__ import annotations
 
 import functools
+from collections import Counter
 from collections.abc import Callable, Iterator
 
 import numpy as np
 from scipy import signal as sp_signal
 
+from fieldtest.core import indices
 from fieldtest.core.blocks import carry_blocks, median
+from fieldtest.core.clean import bridge_span_s, hampel, resample
 from fieldtest.core.dsp import butter_lowpass_sos, lowpass_valid
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.io.blocks import TableReader
+from fieldtest.stages.params import SyncParams
 
 #: Rows between the entries of a source's sparse time index.
 _INDEX_STEP = 4096
@@ -117,3 +121,61 @@ class Source:
             if v.size:
                 lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
         return (lo, hi) if lo <= hi else (np.nan, np.nan)
+
+
+def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams, *, counts: Counter | None = None,
+            count_rows: tuple[int, int] | None = None) -> tuple[dict, dict[str, int]]:
+    """Hampel-despike every angle and length signal; returns the cleaned signals and spike counts.
+
+    A block read with a margin counts only the spikes in its rows ``count_rows`` (and adds
+    them to ``counts``), so no spike is counted twice where blocks meet.
+    """
+    out, found = dict(posture), {}
+    for name, values in posture.items():
+        unit = units.get(name)
+        if unit not in ("deg", "m"):
+            continue
+        floor = p.despike_min_deg if unit == "deg" else p.despike_min_m
+        cleaned, spikes = hampel(values, half_window=p.despike_half_window, n_sigma=p.despike_n_sigma,
+                                 min_deviation=floor)
+        out[name] = cleaned
+        if count_rows is not None:
+            spikes = spikes[count_rows[0]: count_rows[1]]
+        if spikes.any():
+            found[name] = int(spikes.sum())
+    if counts is not None:
+        counts.update(found)
+    return out, found
+
+
+class Resampler:
+    """One source, in the leeward frame (posture despiked), resampled onto grid blocks."""
+
+    def __init__(self, src: Source, units: dict[str, str], *, leeward_side: str, params: SyncParams,
+                 despiked: bool, columns: list[str] | None = None) -> None:
+        self.src, self.units, self.leeward_side, self.params = src, units, leeward_side, params
+        self.columns = columns or [c for c in src.reader.columns if c != TIME_COLUMN]
+        self.limit = bridge_span_s(src.median_step(), params.max_gap_samples)
+        # a sample's spike test looks at medians up to two half-windows away
+        self.margin = 2 * params.despike_half_window + 1 if despiked else 0
+        self._spikes: Counter[str] = Counter()
+        self._counted = 0  # rows whose spikes are counted
+
+    @property
+    def spikes(self) -> dict[str, int]:
+        """Spikes removed so far per signal (leeward-frame names, in the source's column order)."""
+        names = indices.leeward_frame({c: np.empty(0) for c in self.columns}, self.leeward_side)
+        return {k: self._spikes[k] for k in names if self._spikes[k]}
+
+    def onto(self, grid: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        i, j = self.src.rows_around(float(grid[0]), float(grid[-1]))
+        lo, hi = max(0, i - self.margin), min(self.src.n, j + self.margin)
+        raw = self.src.read([TIME_COLUMN, *self.columns], lo, hi)
+        lee = indices.leeward_frame({k: raw[k] for k in self.columns}, self.leeward_side)
+        if self.margin:
+            cleaned, _ = despike(lee, self.units, self.params, counts=self._spikes,
+                                 count_rows=(max(i, self._counted) - lo, j - lo))
+            self._counted = max(self._counted, j)
+            lee = cleaned
+        cut = slice(i - lo, j - lo)
+        return resample(raw[TIME_COLUMN][cut], {k: v[cut] for k, v in lee.items()}, grid, max_gap_s=self.limit)

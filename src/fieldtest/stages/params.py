@@ -47,6 +47,11 @@ class SpectrumParams(_Section):
     peak_segment_s: float = Field(20.0, gt=0, description="segments of the Welch average the dominant frequency "
                                                           "is read from (bins of 1/peak_segment_s)")
     store_fmax_hz: float = Field(30.0, gt=0, description="amplitude spectra are stored up to this frequency")
+    whole_record_max_s: float = Field(7200.0, gt=0, description="records up to this long get the amplitude "
+                                      "spectrum of the whole record; longer ones the mean over amplitude_segment_s "
+                                      "segments")
+    amplitude_segment_s: float = Field(600.0, gt=0, description="segments averaged for the amplitude spectrum of "
+                                       "a record longer than whole_record_max_s")
 
 
 class FitParams(_Section):

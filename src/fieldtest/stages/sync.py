@@ -9,7 +9,7 @@ import numpy as np
 
 from fieldtest.core import indices
 from fieldtest.core.blocks import block_rows, median, spans
-from fieldtest.core.clean import bridge_span_s, grid_span, hampel, resample
+from fieldtest.core.clean import grid_span
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.core.sync import (
     ClockMap,
@@ -24,7 +24,7 @@ from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.io.store import write_json
 from fieldtest.stages.base import RunContext, Stage, StageOutput
-from fieldtest.stages.blocked import Source, lowpassed_blocks
+from fieldtest.stages.blocked import Resampler, Source, despike, lowpassed_blocks
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
@@ -55,31 +55,6 @@ def zone_hint(offset_s: float | None) -> str | None:
         return None
     return (f"the start stamps differ by {offset_s / 3600:+.2f} h, close to {hours:+d} h: is one of them in "
             "local time? Set 'timezone' in run.toml (for the run, or for one source)")
-
-
-def despike(posture: dict[str, np.ndarray], units: dict[str, str], p: SyncParams, *, counts: Counter | None = None,
-            count_rows: tuple[int, int] | None = None) -> tuple[dict, dict[str, int]]:
-    """Hampel-despike every angle and length signal; returns the cleaned signals and spike counts.
-
-    A block read with a margin counts only the spikes in its rows ``count_rows`` (and adds
-    them to ``counts``), so no spike is counted twice where blocks meet.
-    """
-    out, found = dict(posture), {}
-    for name, values in posture.items():
-        unit = units.get(name)
-        if unit not in ("deg", "m"):
-            continue
-        floor = p.despike_min_deg if unit == "deg" else p.despike_min_m
-        cleaned, spikes = hampel(values, half_window=p.despike_half_window, n_sigma=p.despike_n_sigma,
-                                 min_deviation=floor)
-        out[name] = cleaned
-        if count_rows is not None:
-            spikes = spikes[count_rows[0]: count_rows[1]]
-        if spikes.any():
-            found[name] = int(spikes.sum())
-    if counts is not None:
-        counts.update(found)
-    return out, found
 
 
 def _edges(src: Source, *, falling: bool = False) -> np.ndarray:
@@ -143,33 +118,6 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
     return clock
 
 
-class _Resampler:
-    """One source, in the leeward frame (posture despiked), resampled onto grid blocks."""
-
-    def __init__(self, src: Source, units: dict[str, str], *, leeward_side: str, params: SyncParams,
-                 despiked: bool) -> None:
-        self.src, self.units, self.leeward_side, self.params = src, units, leeward_side, params
-        self.columns = [c for c in src.reader.columns if c != TIME_COLUMN]
-        self.limit = bridge_span_s(src.median_step(), params.max_gap_samples)
-        # a sample's spike test looks at medians up to two half-windows away
-        self.margin = 2 * params.despike_half_window + 1 if despiked else 0
-        self.spikes: Counter[str] = Counter()
-        self._counted = 0  # rows whose spikes are counted
-
-    def onto(self, grid: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        i, j = self.src.rows_around(float(grid[0]), float(grid[-1]))
-        lo, hi = max(0, i - self.margin), min(self.src.n, j + self.margin)
-        raw = self.src.read([TIME_COLUMN, *self.columns], lo, hi)
-        lee = indices.leeward_frame({k: raw[k] for k in self.columns}, self.leeward_side)
-        if self.margin:
-            cleaned, _ = despike(lee, self.units, self.params, counts=self.spikes,
-                                 count_rows=(max(i, self._counted) - lo, j - lo))
-            self._counted = max(self._counted, j)
-            lee = cleaned
-        cut = slice(i - lo, j - lo)
-        return resample(raw[TIME_COLUMN][cut], {k: v[cut] for k, v in lee.items()}, grid, max_gap_s=self.limit)
-
-
 class _Grid:
     """The resampled grid between the two passes: held when it is one block, else a temporary table."""
 
@@ -226,8 +174,8 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     first, n_grid = grid_span(start, end, sfreq_hz=fs)
     blocks = spans(n_grid, block)
     # gaps are bridged up to max_gap_samples of each source's own samples, whatever its rate
-    w_res = _Resampler(w_src, w_meta["units"], leeward_side=lee, params=params, despiked=False)
-    p_res = _Resampler(p_src, p_meta["units"], leeward_side=lee, params=params, despiked=True)
+    w_res = Resampler(w_src, w_meta["units"], leeward_side=lee, params=params, despiked=False)
+    p_res = Resampler(p_src, p_meta["units"], leeward_side=lee, params=params, despiked=True)
     grid = _Grid(store.path(NAME, ".grid.tmp.parquet"), single=len(blocks) == 1)
     try:
         for a, b in blocks:
