@@ -115,7 +115,11 @@ def coefficient_sd(regressors: dict[str, np.ndarray], se: dict[str, float]) -> n
     return np.sqrt(var)
 
 
-def peak_mask(D: np.ndarray, *, sfreq_hz: float, valid: np.ndarray, n: int = 10) -> np.ndarray:
+#: Largest peaks of |D| per calibration run whose residuals widen the band.
+PEAK_MASK_N = 10
+
+
+def peak_mask(D: np.ndarray, *, sfreq_hz: float, valid: np.ndarray, n: int = PEAK_MASK_N) -> np.ndarray:
     """The samples at a run's ``n`` largest peaks of |D| (at least 3 s apart), as a mask."""
     from fieldtest.core.peaks import largest_peaks
 

@@ -14,9 +14,9 @@ import numpy as np
 from scipy import signal as sp_signal
 
 #: Memory the libraries and the interpreter take whatever the run (measured on a one-minute run).
-FIXED_MB = 320
+FIXED_MB = 420
 #: Working copies of a block's columns a stage makes (read, intermediate results, written).
-COPIES = 6
+COPIES = 8
 #: No block is shorter than this many rows (16 s at 260 Hz); a block size is a multiple of it.
 MIN_ROWS = 4096
 

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
+
+from fieldtest.core.blocks import median
 
 #: Largest magnitude that is physically plausible for each canonical signal, in internal units.
 PLAUSIBLE_MAX: dict[str, float] = {
@@ -31,37 +35,62 @@ def channel_problems(signal: str, x: np.ndarray, *, unit_label: str, min_clip_ru
     by 1000) are returned apart, so that the caller can refuse them. ``x`` is in internal
     units; ``unit_label`` names the declared unit.
     """
-    is_finite = np.isfinite(x)
-    finite = x if is_finite.all() else x[is_finite]  # no copy of a clean channel: long logs stay lean
-    del is_finite
-    if finite.size < 2:
+    x = np.asarray(x)
+    return channel_problems_blocks(signal, lambda: iter([x]), unit_label=unit_label, min_clip_run=min_clip_run,
+                                   min_clip_fraction=min_clip_fraction)
+
+
+def channel_problems_blocks(signal: str, blocks: Callable[[], Iterable[np.ndarray]], *, unit_label: str,
+                            min_clip_run: int = 10, min_clip_fraction: float = 0.002) -> tuple[list[str], list[str]]:
+    """:func:`channel_problems` of a channel given as consecutive blocks (``blocks()`` is called once per pass)."""
+    size = n_finite = 0
+    lo, hi = np.inf, -np.inf
+    for x in blocks():
+        finite = x[np.isfinite(x)]
+        size += x.size
+        n_finite += finite.size
+        if finite.size:
+            lo, hi = min(lo, float(finite.min())), max(hi, float(finite.max()))
+    if n_finite < 2:
         return [], []
     out, implausible = [], []
-    lo, hi = float(finite.min()), float(finite.max())
     dynamic = signal in DYNAMIC
     if dynamic and hi == lo:
         return [f"{signal} is flat at {lo:g} for the whole record (a dead sensor?)"], []
-    for value, side in ((hi, "maximum"), (lo, "minimum")) if dynamic else ():
-        at = x == value  # value is the extreme itself, so equality is exact
-        n = int(np.count_nonzero(at))
-        if n < max(min_clip_run, min_clip_fraction * x.size):
-            continue
-        longest = _longest_run(at)
-        if longest >= min_clip_run:
-            out.append(f"{signal} sits at its {side} {value:g} in {n} samples ({n / x.size:.1%}), "
+    if dynamic:
+        for value, side in ((hi, "maximum"), (lo, "minimum")):
+            n, longest, run = 0, 0, 0  # run: the stretch at the value still open at the end of the last block
+            for x in blocks():
+                at = x == value  # value is the extreme itself, so equality is exact
+                n += int(np.count_nonzero(at))
+                longest, run = _runs(at, longest, run)
+            if n < max(min_clip_run, min_clip_fraction * size) or longest < min_clip_run:
+                continue
+            out.append(f"{signal} sits at its {side} {value:g} in {n} samples ({n / size:.1%}), "
                        f"in runs of up to {longest}: clipped (saturated) at the sensor's range?")
     peak = max(abs(lo), abs(hi))
     limit = PLAUSIBLE_MAX.get(signal)
     if limit is not None and peak > limit:
         implausible.append(f"{signal} reaches {peak:.4g} in internal units, implausible for a declared unit of "
-                   f"{unit_label!r} (expected at most {limit:g}); is the unit right?")
+                           f"{unit_label!r} (expected at most {limit:g}); is the unit right?")
     typical = PLAUSIBLE_MIN_TYPICAL.get(signal)
     if typical is not None:
-        median = float(np.median(np.abs(finite), overwrite_input=True))
-        if median < typical:
-            implausible.append(f"{signal} has a median of {median:.4g} N, far below a wheel load; "
-                       f"is the declared unit {unit_label!r} right?")
+        mid = median(lambda: (np.abs(x) for x in blocks()))
+        if mid < typical:
+            implausible.append(f"{signal} has a median of {mid:.4g} N, far below a wheel load; "
+                               f"is the declared unit {unit_label!r} right?")
     return out, implausible
+
+
+def _runs(mask: np.ndarray, longest: int, run: int) -> tuple[int, int]:
+    """The longest stretch of True so far, and the one still open, after one more block ``mask``."""
+    if not mask.any():
+        return longest, 0
+    if mask.all():
+        return max(longest, run + mask.size), run + mask.size
+    head = int(np.argmin(mask))  # True values at the start continue the open stretch
+    tail = int(np.argmin(mask[::-1]))
+    return max(longest, run + head, _longest_run(mask)), tail
 
 
 def _longest_run(mask: np.ndarray) -> int:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from fieldtest.core.blocks import median
 from fieldtest.errors import IngestError
 
 NOMINAL_RATE_HZ = 260.0
@@ -66,33 +68,53 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
         holds NaN or infinity, or does not strictly increase.
     """
     t = np.asarray(time_s, dtype=float)
-    if t.size < 2:
-        raise IngestError(f"time column has {t.size} sample(s); at least 2 are needed")
-    bad = np.flatnonzero(~np.isfinite(t))
-    if bad.size:
-        raise IngestError(f"time is not a finite number at data row {bad[0] + 1} (value {float(t[bad[0]])})", row=int(bad[0]) + 1)
-    dt = np.diff(t)
-    back = np.flatnonzero(dt <= 0)
-    if back.size:
-        i = int(back[0])
-        what = "repeats" if dt[i] == 0 else "goes backwards"
-        hint = ("The clock seems to have reset: split the log into two runs at this row." if t[i + 1] < 0.5 * t[i]
-                else "Duplicate or reordered rows: check the DAQ export.")
-        raise IngestError(
-            f"time is not monotonic: it {what} at data row {i + 2} ({float(t[i])!r} then {float(t[i + 1])!r})",
-            row=i + 2,
-            value=float(t[i + 1]),
-            hint=hint,
-        )
-    step = float(np.median(dt, overwrite_input=True))  # sorts dt in place: no copy of a long column
-    dt = np.diff(t)
-    gap_idx = np.flatnonzero(dt > gap_factor * step)
-    gaps = [Gap(float(t[i]), float(t[i + 1]), int(round(dt[i] / step)) - 1) for i in gap_idx]
+    return check_time_blocks(lambda: iter([(0, t)]), n=t.size, nominal_rate_hz=nominal_rate_hz, gap_factor=gap_factor)
+
+
+def check_time_blocks(blocks: Callable[[], Iterable[tuple[int, np.ndarray]]], *, n: int,
+                      nominal_rate_hz: float = NOMINAL_RATE_HZ, gap_factor: float = 1.5) -> Timebase:
+    """:func:`check_time` of a time column of ``n`` rows given as blocks.
+
+    ``blocks()`` gives ``(first row, times)`` of consecutive blocks, each with the next
+    block's first row as well (so no step is lost at a seam), and is called once per pass.
+    """
+    if n < 2:
+        raise IngestError(f"time column has {n} sample(s); at least 2 are needed")
+    for start, t in blocks():
+        bad = np.flatnonzero(~np.isfinite(t))
+        if bad.size:
+            row = start + int(bad[0])
+            raise IngestError(f"time is not a finite number at data row {row + 1} (value {float(t[bad[0]])})",
+                              row=row + 1)
+    first = last = None
+    for start, t in blocks():
+        dt = np.diff(t)
+        back = np.flatnonzero(dt <= 0)
+        if back.size:
+            i = int(back[0])
+            what = "repeats" if dt[i] == 0 else "goes backwards"
+            hint = ("The clock seems to have reset: split the log into two runs at this row." if t[i + 1] < 0.5 * t[i]
+                    else "Duplicate or reordered rows: check the DAQ export.")
+            raise IngestError(
+                f"time is not monotonic: it {what} at data row {start + i + 2} ({float(t[i])!r} then "
+                f"{float(t[i + 1])!r})",
+                row=start + i + 2,
+                value=float(t[i + 1]),
+                hint=hint,
+            )
+        first = float(t[0]) if first is None else first
+        last = float(t[-1])
+    step = median(lambda: (np.diff(t) for _, t in blocks()))
+    gaps = []
+    for _, t in blocks():
+        dt = np.diff(t)
+        gaps += [Gap(float(t[i]), float(t[i + 1]), int(round(dt[i] / step)) - 1)
+                 for i in np.flatnonzero(dt > gap_factor * step)]
     rate = 1.0 / step
     return Timebase(
-        n_samples=int(t.size),
-        start_s=float(t[0]),
-        end_s=float(t[-1]),
+        n_samples=int(n),
+        start_s=first,
+        end_s=last,
         rate_hz=rate,
         nominal_rate_hz=nominal_rate_hz,
         rate_deviation=rate / nominal_rate_hz - 1.0,

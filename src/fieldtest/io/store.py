@@ -234,22 +234,6 @@ def table_columns(path: Path) -> list[str]:
     return pq.read_schema(path).names
 
 
-def column_reader(path: Path):
-    """A function that reads one column of a Parquet artefact at a time (the file opened once)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    pf = pq.ParquetFile(path, pre_buffer=False)  # pre-buffering would cache the chunks already read
-
-    def read(name: str):
-        # Arrow's allocator keeps freed buffers for reuse; hand back those of the columns
-        # read before, so reading a long log column by column keeps one column's memory.
-        pa.default_memory_pool().release_unused()
-        return pf.read(columns=[name]).column(name).to_numpy()
-
-    return read
-
-
 def read_table_meta(path: Path) -> dict[str, Any]:
     """The fieldtest metadata of a Parquet artefact, without reading its data."""
     import pyarrow.parquet as pq

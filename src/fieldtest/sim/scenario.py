@@ -15,9 +15,9 @@ from scipy import interpolate
 from scipy import signal as sp_signal
 
 from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass
-from fieldtest.core.spectral_peak import segment_length_s, spectral_peak
 from fieldtest.core.models import MODELS, least_squares
 from fieldtest.core.peaks import cerr, largest_peaks
+from fieldtest.core.spectral_peak import segment_length_s, spectral_peak
 from fieldtest.core.sync import explained_lag, physical_lag
 from fieldtest.core.vehicle import Vehicle
 from fieldtest.sim.dynamics import HalfVehicle, overturning

@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest import __version__
-from fieldtest.core.band import calibrate, coefficient_sd, peak_mask
+from fieldtest.core.band import PEAK_MASK_N, calibrate, coefficient_sd
+from fieldtest.core.blocks import carry_blocks
 from fieldtest.core.models import MODELS
-from fieldtest.core.peaks import largest_peaks
+from fieldtest.core.peaks import PEAK_OVERLAP, PeakFinder
 from fieldtest.core.pooling import pool
-from fieldtest.io.store import read_table, write_json
+from fieldtest.io.blocks import TableReader
+from fieldtest.io.store import write_json
 from fieldtest.stages.filter import FILTERED
 
 CAMPAIGN_FILE = "campaign.json"
@@ -99,23 +101,14 @@ def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict
     spec = MODELS["D3"]
     coef = {k: d3[k]["estimate"] for k in spec.names}
     se = {k: d3[k]["se"] for k in spec.names}
-    d_hats, residuals, marks, at_peaks = [], [], [], []
-    for r in runs:
-        cols, meta = read_table(out / r["run_id"] / "filter" / FILTERED, columns=["valid", "D", *spec.regressors])
-        ok = cols["valid"].astype(bool) & np.isfinite(cols["D"])
-        d_hat = spec.predict(cols, coef)
-        d_hats.append(d_hat[ok])
-        residuals.append(cols["D"][ok] - d_hat[ok])
-        marks.append(peak_mask(cols["D"], sfreq_hz=meta["grid_rate_hz"], valid=ok)[ok])
-        at_peaks.append((cols, d_hat, ok, meta["grid_rate_hz"]))
-    res = np.concatenate(residuals)
-    band = calibrate(np.concatenate(d_hats), res, at_peaks=np.concatenate(marks))
+    samples = [_calibration_samples(out / r["run_id"] / "filter" / FILTERED, spec, coef, se,
+                                    step=(r.get("quality") or {}).get("fit_decimation") or 1) for r in runs]
+    res = np.concatenate([s[1] for s in samples])
+    band = calibrate(np.concatenate([s[0] for s in samples]), res, at_peaks=np.concatenate([s[2] for s in samples]))
     covered = []
-    for cols, d_hat, ok, fs in at_peaks:
-        peaks = largest_peaks(cols["D"], sfreq_hz=fs, valid=ok)
-        sd = coefficient_sd({c: cols[x] for c, x in zip(spec.coefficients, spec.regressors, strict=True)}, se)
-        lo, hi = band.limits(d_hat, sd)
-        covered += [bool(lo[i] <= cols["D"][i] <= hi[i]) for i in peaks]
+    for *_, top in samples:
+        lo, hi = band.limits(top["d_hat"], top["sd"])
+        covered += [bool(a <= d <= b) for a, d, b in zip(lo, top["D"], hi, strict=True)]
     lags = [r["sync"]["physical_lag_s"] for r in runs if (r.get("sync") or {}).get("physical_lag_s") is not None]
     return {
         "schema": COEFFICIENTS_SCHEMA,
@@ -135,6 +128,50 @@ def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict
         "provenance": {"fieldtest_version": __version__,
                        "generated": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")},
     }
+
+
+def _calibration_samples(path: Path, spec, coef: dict, se: dict, *, step: int, block: int = 2**19):
+    """One run's samples for the prediction band, read block by block.
+
+    D̂ and D − D̂ at the rows the fit used (valid, every ``step``-th: the low-passed series
+    carries nothing between them), plus the rows of the run's ten largest peaks of |D|,
+    marked; and D, D̂ and D̂'s own standard deviation at its three largest peaks, for the
+    band's coverage there.
+    """
+    reader = TableReader(path)
+    fs = reader.meta["grid_rate_hz"]
+    columns = ["valid", "D", *spec.regressors]
+    keep = 200 * PEAK_MASK_N
+    while True:
+        d_hats, residuals = [], []
+        finders = {n: PeakFinder(sfreq_hz=fs, n=n, keep=keep) for n in (PEAK_MASK_N, 3)}
+        for lo, a, b, hi in carry_blocks(reader.n_rows, block, PEAK_OVERLAP):
+            cols = reader.read(columns, lo, hi)
+            ok = cols["valid"].astype(bool) & np.isfinite(cols["D"])
+            for finder in finders.values():
+                finder.add(cols["D"], start=lo, valid=ok, own=(a, b))
+            own = slice(a - lo, b - lo)
+            take = ok[own] & (np.arange(a, b) % step == 0)
+            d_hat = spec.predict({k: v[own] for k, v in cols.items()}, coef)
+            d_hats.append(d_hat[take])
+            residuals.append(cols["D"][own][take] - d_hat[take])
+        rows = {n: finder.indices() for n, finder in finders.items()}
+        if all(r is not None for r in rows.values()):
+            break
+        keep *= 8  # so many maxima near the largest that the separation rule needs more of them
+    at = {}
+    for n, found in rows.items():
+        picked = [reader.read(columns, int(i), int(i) + 1) for i in found]
+        cols = {k: np.concatenate([p[k] for p in picked] or [np.empty(0)]) for k in columns}
+        d_hat = spec.predict(cols, coef)
+        sd = coefficient_sd({c: cols[x] for c, x in zip(spec.coefficients, spec.regressors, strict=True)}, se)
+        at[n] = {"D": cols["D"], "d_hat": d_hat, "sd": sd}
+    peaks = at[PEAK_MASK_N]
+    d_hat = np.concatenate([*d_hats, peaks["d_hat"]])
+    residual = np.concatenate([*residuals, peaks["D"] - peaks["d_hat"]])
+    marks = np.zeros(d_hat.size, dtype=bool)
+    marks[d_hat.size - peaks["d_hat"].size:] = True
+    return d_hat, residual, marks, at[3]
 
 
 def _cutoff(runs: list[dict]) -> float:

@@ -10,14 +10,16 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest import __version__
-from fieldtest.core.quality import channel_problems
+from fieldtest.core.blocks import block_rows
+from fieldtest.core.quality import channel_problems_blocks
 from fieldtest.core.signals import SIGNALS, TIME_COLUMN, required_signals
-from fieldtest.core.timebase import check_time
+from fieldtest.core.timebase import check_time_blocks
 from fieldtest.errors import IngestError
+from fieldtest.io.blocks import TableReader
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec
-from fieldtest.io.store import META_KEY, column_reader, dumps_json, sha256_file, write_table
+from fieldtest.io.store import META_KEY, dumps_json, sha256_file, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -166,7 +168,8 @@ def _describe(meta: dict, conversions: list[Conversion], start: dt.datetime | No
     meta["start"] = start.isoformat() if start else None
 
 
-def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, list[str]]:
+def check_source(written: WrittenSource, params: IngestParams, *, memory_mb: float = 1024.0
+                 ) -> tuple[dict, list[str]]:
     """Check a written source one column at a time: its time base, then each channel.
 
     Returns the source's quality record and its warnings. A bad time column, or a channel
@@ -174,20 +177,27 @@ def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, li
     the Parquet file again and raises.
     """
     source, spec = written.source, written.spec
-    column = column_reader(written.target)
+    reader = TableReader(written.target)
+    block = block_rows(memory_mb, 6)
     nominal = spec.nominal_rate_hz or params.nominal_rate_hz
     time_label = spec.time or "(waveform timing)"
+
+    def column(name: str, overlap: int = 0):
+        """The column in blocks, for the checks' passes (each block with ``overlap`` rows of the next)."""
+        return lambda: reader.column_blocks(name, block, overlap=overlap)
+
     try:
         try:
-            timebase = check_time(column(TIME_COLUMN), nominal_rate_hz=nominal, gap_factor=params.gap_factor)
+            timebase = check_time_blocks(column(TIME_COLUMN, overlap=1), n=reader.n_rows, nominal_rate_hz=nominal,
+                                         gap_factor=params.gap_factor)
         except IngestError as exc:
             raise exc.within(column=time_label) from exc
         _check_rate(timebase.rate_hz, nominal, spec, time_label)
         warnings = list(written.warnings)
         for c in written.conversions:
-            values = column(c.name)
-            bad = int(np.count_nonzero(~np.isfinite(values)))
-            if bad == values.size:  # nothing to work with: a dead or unconnected channel, or the wrong column
+            values = (x for _, x in column(c.name)())
+            bad = sum(int(np.count_nonzero(~np.isfinite(x))) for x in values)
+            if bad == reader.n_rows:  # nothing to work with: a dead or unconnected channel, or the wrong column
                 raise IngestError(f"has no finite value in any of its {bad} samples (NaN or empty throughout): "
                                   "a dead or unconnected sensor, or the wrong column?", signal=c.signal,
                                   column=c.column, hint=f"Check column in [sources.{source}.channels.{c.signal}].")
@@ -196,7 +206,9 @@ def check_source(written: WrittenSource, params: IngestParams) -> tuple[dict, li
                                 "(NaN or empty); they are invalid in every later stage")
             if c.signal == "sync":  # a pulse channel is two-valued by design
                 continue
-            problems, implausible = channel_problems(c.signal, values, unit_label=c.unit)
+            blocks = column(c.name)
+            problems, implausible = channel_problems_blocks(c.signal, lambda b=blocks: (x for _, x in b()),
+                                                            unit_label=c.unit)
             warnings.extend(f"{source}: {w}" for w in problems)
             if implausible and params.plausibility == "error":
                 dtype = written.dtypes.get(c.column, "")
@@ -248,7 +260,7 @@ def run(ctx: RunContext, params: IngestParams) -> StageOutput:
     written = [write_source(ctx, source, params) for source in ctx.config.sources
                if params.only is None or source in params.only]
     for item in written:
-        info, warnings = check_source(item, params)
+        info, warnings = check_source(item, params, memory_mb=ctx.memory_mb)
         quality[item.source] = info
         out.inputs[info["file"]] = info["sha256"]
         out.warnings.extend(warnings)

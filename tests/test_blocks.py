@@ -1,0 +1,230 @@
+"""A run processed in small blocks gives what the whole record gives: every seam is invisible.
+
+The block size is set by ``pipeline.memory_mb``; at 256 MB the blocks are 8192 rows (about
+30 s at 260 Hz), so the simulated runs here cross several seams. Known answers: the whole
+record's own functions (numpy's median, ``lowpass_valid``, scipy's Welch and find_peaks).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import signal as sp_signal
+
+from fieldtest.core.blocks import LaggedProducts, block_rows, median
+from fieldtest.core.dsp import lowpass_valid, welch_psd
+from fieldtest.core.envelope import Envelope, minmax_envelope
+from fieldtest.core.peaks import PeakFinder, largest_peaks
+from fieldtest.core.quality import channel_problems, channel_problems_blocks
+from fieldtest.core.safety import ExceedanceFinder, exceedances
+from fieldtest.core.sync import _xcorr_lag
+from fieldtest.core.timebase import check_time, check_time_blocks
+from fieldtest.io.blocks import TableReader, TableWriter
+from fieldtest.io.store import read_table
+from fieldtest.stages.blocked import lowpassed_blocks
+
+FS = 260.0
+SMALL = 256  # pipeline.memory_mb that gives the smallest blocks
+
+
+def _chunks(x, size):
+    return lambda: (x[i:i + size] for i in range(0, x.size, size))
+
+
+@pytest.mark.parametrize("n", [1, 2, 999, 1000, 20001])
+def test_the_median_of_blocks_is_numpys_exactly(n):
+    rng = np.random.default_rng(n)
+    x = np.round(rng.normal(70e3, 4e3, n), 1)  # ties, as loads logged to 0.1 N have
+    x[rng.random(n) < 0.05] = np.nan
+    want = float(np.nanmedian(x)) if np.isfinite(x).any() else math.nan
+    got = median(_chunks(x, 777), gather=100)  # far fewer held than there are values: several passes
+    assert got == want or (math.isnan(got) and math.isnan(want))
+
+
+def test_the_median_of_a_constant_and_of_signed_values():
+    assert median(_chunks(np.full(5000, 3.25), 64), gather=10) == 3.25
+    x = np.concatenate([-np.arange(1, 1001.0), np.arange(0, 1000.0), [-0.0]])
+    assert median(_chunks(x, 100), gather=10) == np.median(x)
+
+
+def test_lagged_products_over_blocks_equal_the_whole_correlation():
+    rng = np.random.default_rng(1)
+    ref = np.cumsum(rng.normal(size=12000))
+    sig = np.roll(ref, 9) + rng.normal(size=ref.size)
+    lags = np.arange(-40, 41)
+    _, whole = _xcorr_lag(ref, sig, lags)
+    for size in (25, 1000, 12000):  # blocks shorter than the largest lag too
+        products = LaggedProducts(40)
+        for i in range(0, ref.size, size):
+            products.add(ref[i:i + size], sig[i:i + size])
+        np.testing.assert_allclose(products.correlation(), whole, atol=1e-12)
+
+
+def test_an_envelope_built_from_blocks_is_the_whole_records():
+    rng = np.random.default_rng(2)
+    n = 250_003
+    t, x = np.arange(n) / FS, np.cumsum(rng.normal(size=n))
+    x[rng.random(n) < 0.01] = np.nan
+    x[40_000:46_000] = np.nan  # whole bins without a value
+    env = Envelope(n, n_bins=800)
+    for i in range(0, n, 8192):
+        env.add(t[i:i + 8192], x[i:i + 8192], start=i)
+    for got, want in zip(env.result(), minmax_envelope(t, x, n_bins=800), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_peaks_found_in_blocks_are_find_peaks_on_the_whole_record():
+    rng = np.random.default_rng(3)
+    sos = sp_signal.butter(4, 2.0, fs=FS, output="sos")
+    D = sp_signal.sosfiltfilt(sos, rng.normal(size=150_000))
+    valid = rng.random(D.size) > 0.002
+    mag = np.where(valid, np.abs(D), -np.inf)
+    idx, _ = sp_signal.find_peaks(mag, distance=int(3 * FS))
+    want = np.sort(idx[np.argsort(mag[idx])[::-1][:5]])
+    assert np.array_equal(largest_peaks(D, sfreq_hz=FS, n=5, valid=valid), want)
+    for keep in (5, 50, 10_000):  # too few candidates kept: the finder says so instead of guessing
+        finder = PeakFinder(sfreq_hz=FS, n=5, keep=keep)
+        for a in range(0, D.size, 8192):
+            lo, hi = max(0, a - 64), min(D.size, a + 8192 + 64)
+            finder.add(D[lo:hi], start=lo, valid=valid[lo:hi], own=(a, a + 8192))
+        got = finder.indices()
+        assert got is None or np.array_equal(got, want)
+        if keep >= 50:
+            assert np.array_equal(got, want)
+
+
+def test_an_exceedance_across_a_seam_is_one_event():
+    t = np.arange(1000) / FS
+    x = np.where((t > 1.0) & (t < 2.5), 0.9, 0.1)
+    x[400] = -0.95  # the extreme, in the second block, keeps its sign
+    whole = exceedances("D", t, x, limit=0.8)
+    finder = ExceedanceFinder("D", limit=0.8)
+    for a in (0, 300, 600):
+        finder.add(t[a:a + 300], x[a:a + 300], start=a)
+    assert finder.events() == whole and len(whole) == 1 and whole[0].max == -0.95
+
+
+def test_time_and_channel_checks_in_blocks_match_the_whole_column():
+    t = np.arange(30_000) / FS
+    t = np.delete(t, np.r_[1000:1010, 8191, 20000:20300])  # gaps, one at a block seam
+    blocks = lambda: ((a, t[a:a + 8192 + 1]) for a in range(0, t.size, 8192))  # noqa: E731
+    assert check_time_blocks(blocks, n=t.size) == check_time(t)
+    x = np.sin(t)
+    x[8150:8230] = x.max() + 1.0  # clipped across the seam: one run of 80
+    x[5] = np.nan
+    assert channel_problems_blocks("roll", _chunks(x, 8192), unit_label="deg") == \
+        channel_problems("roll", x, unit_label="deg")
+    assert "runs of up to 80" in channel_problems("roll", x, unit_label="deg")[0][0]
+
+
+def test_filtering_in_blocks_equals_the_whole_record(tmp_path):
+    rng = np.random.default_rng(4)
+    n = 60_000
+    x = np.cumsum(rng.normal(size=n)) * 0.01
+    valid = np.ones(n, dtype=bool)
+    valid[10_000:10_050] = False  # gaps: stretches filtered apart, one across a seam
+    valid[16_380:16_400] = False
+    path = tmp_path / "a.parquet"
+    with TableWriter(path, {}) as writer:
+        for a in range(0, n, 7000):
+            writer.write({"time_s": np.arange(a, min(n, a + 7000)) / FS, "valid": valid[a:a + 7000],
+                          "x": x[a:a + 7000]})
+    want, keep = lowpass_valid(x, valid, sfreq_hz=FS, cutoff_hz=1.0, edge_s=0.5)
+    got, ok = np.empty(n), np.zeros(n, dtype=bool)
+    for a, b, filtered, kept, _ in lowpassed_blocks(TableReader(path), {"x": 1.0}, block=8192, sfreq_hz=FS,
+                                                    edge_s=0.5):
+        got[a:b], ok[a:b] = filtered["x"], kept["x"]
+    assert np.array_equal(ok, keep)
+    scale = np.nanmax(np.abs(want))
+    assert np.nanmax(np.abs(got - want)) <= 1e-9 * scale
+
+
+def test_the_block_size_follows_the_memory_budget():
+    assert block_rows(SMALL, 30) == 8192
+    assert block_rows(4096, 30) > 20 * block_rows(1024, 30) / 10  # more memory, longer blocks
+    assert block_rows(1024, 30) % 4096 == 0
+
+
+def _numbers(a, b, path=""):
+    """Every differing value of two JSON documents (relative 1e-9 for numbers)."""
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        return [d for k in a if k not in ("provenance", "generated") for d in _numbers(a[k], b[k], f"{path}/{k}")]
+    if isinstance(a, list):
+        assert len(a) == len(b), path
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _numbers(x, y, f"{path}[{i}]")]
+    if isinstance(a, float) and isinstance(b, float):
+        return [] if a == b or abs(a - b) <= 1e-9 * max(abs(a), abs(b)) else [(path, a, b)]
+    return [] if a == b else [(path, a, b)]
+
+
+def test_a_campaign_in_small_blocks_gives_the_whole_records_results(sim_campaign, tmp_path):
+    from fieldtest.runner.run import process_campaign
+    from fieldtest.stages.params import Params, PipelineParams
+
+    out, _, results = sim_campaign
+    blocked = tmp_path / "blocked"
+    outcomes = process_campaign(out.parent / "raw", blocked, params=Params(pipeline=PipelineParams(memory_mb=SMALL)))
+    assert all(o.ok for o in outcomes), [o.errors for o in outcomes]
+    for run, whole in results.items():
+        got = json.loads((blocked / run / "results.json").read_text())
+        assert _numbers(got, whole) == [], run
+        assert got["peaks"] == whole["peaks"] or _numbers(got["peaks"], whole["peaks"]) == []
+        assert [e["start_s"] for e in got["safety"]["exceedances"]] == \
+            [e["start_s"] for e in whole["safety"]["exceedances"]]
+        for table in ("sync/aligned.parquet", "filter/filtered.parquet", "fit/predicted.parquet"):
+            a, _ = read_table(blocked / run / table)
+            b, _ = read_table(out / run / table)
+            assert a.keys() == b.keys()
+            for name in a:
+                if a[name].dtype == bool:
+                    assert np.array_equal(a[name], b[name]), (run, table, name)
+                else:
+                    scale = np.nanmax(np.abs(b[name])) if np.isfinite(b[name]).any() else 1.0
+                    assert np.allclose(a[name], b[name], rtol=0, atol=1e-9 * scale, equal_nan=True), (run, table, name)
+    assert _numbers(json.loads((blocked / "coefficients.json").read_text()),
+                    json.loads((out / "coefficients.json").read_text())) == []
+
+
+def test_predict_in_small_blocks_gives_the_whole_records_prediction(sim_campaign, tmp_path):
+    from fieldtest.runner.run import predict_campaign
+
+    out, _, _ = sim_campaign
+    doc = json.loads((out / "coefficients.json").read_text())
+    raw = out.parent / "raw"
+    small = predict_campaign(raw, tmp_path / "small", coefficients=doc, memory_mb=SMALL)
+    whole = predict_campaign(raw, tmp_path / "whole", coefficients=doc, memory_mb=65536)
+    assert all(o.ok for o in small + whole)
+    for o in whole:
+        a = json.loads((tmp_path / "small" / o.run_id / "results.json").read_text())["prediction"]
+        b = json.loads((tmp_path / "whole" / o.run_id / "results.json").read_text())["prediction"]
+        assert _numbers(a, b) == [], o.run_id
+
+
+def test_a_long_record_spectrum_is_a_segment_mean_stated_as_such(sim_campaign, tmp_path):
+    """Past spectrum.whole_record_max_s the spectra come from blocks: the Welch PSD and the
+    dominant frequency are the whole record's; the amplitude spectrum is a segment mean, and says so."""
+    from fieldtest.runner.run import process_run
+    from fieldtest.stages.params import Params, PipelineParams, SpectrumParams
+
+    out, _, results = sim_campaign
+    params = Params(pipeline=PipelineParams(memory_mb=SMALL),
+                    spectrum=SpectrumParams(whole_record_max_s=60.0, amplitude_segment_s=30.0))
+    outcome = process_run(out.parent / "raw" / "PULSE", tmp_path, params=params)
+    assert outcome.ok, outcome.errors
+    got = json.loads((tmp_path / "PULSE" / "results.json").read_text())["spectra"]
+    aligned, _ = read_table(out / "PULSE" / "sync" / "aligned.parquet")
+    segments = aligned["valid"].size // int(30 * FS)  # whole 30 s segments; the remainder is left out
+    for key, whole in results["PULSE"]["spectra"].items():
+        assert got[key]["dominant_hz"] == pytest.approx(whole["dominant_hz"], rel=1e-9)
+        assert got[key]["n_segments"] == whole["n_segments"]
+        assert got[key]["amplitude_spectrum"] == f"mean of the amplitude spectra of {segments} segments of 30 s"
+        assert whole["amplitude_spectrum"] == "whole record"
+    roll = np.interp(np.arange(aligned["roll_deg"].size), *(lambda v: (np.flatnonzero(v), aligned["roll_deg"][v]))(
+        aligned["valid"].astype(bool) & np.isfinite(aligned["roll_deg"])))
+    psd, _ = read_table(tmp_path / "PULSE" / "spectrum" / "psd.parquet")
+    want = welch_psd(roll, sfreq_hz=FS, segment_s=60.0).amplitude
+    np.testing.assert_allclose(psd["roll"], want, rtol=0, atol=1e-12 * want.max())
