@@ -228,3 +228,31 @@ def test_a_long_record_spectrum_is_a_segment_mean_stated_as_such(sim_campaign, t
     psd, _ = read_table(tmp_path / "PULSE" / "spectrum" / "psd.parquet")
     want = welch_psd(roll, sfreq_hz=FS, segment_s=60.0).amplitude
     np.testing.assert_allclose(psd["roll"], want, rtol=0, atol=1e-12 * want.max())
+
+
+def test_the_fit_in_chunks_is_statsmodels_ols_with_newey_west():
+    import statsmodels.api as sm
+
+    from fieldtest.core.models import MODELS
+    from fieldtest.core.regression import andrews_lag, fit_model, fit_model_chunks
+
+    rng = np.random.default_rng(5)
+    n = 30_000
+    roll, lateral = np.cumsum(rng.normal(size=n)) * 0.01, np.cumsum(rng.normal(size=n)) * 1e-4
+    u = sp_signal.lfilter([1.0], [1.0, -0.95], rng.normal(size=n) * 0.01)  # AR(1) residuals
+    D = 0.07 * roll + 4.0 * lateral + 0.01 + u
+    spec, cols = MODELS["D3"], {"roll_deg": roll, "lateral_m": lateral}
+    X = spec.design(cols)
+    lag = andrews_lag(X, sm.OLS(D, X).fit().resid)
+    ref = sm.OLS(D, X).fit(cov_type="HAC", cov_kwds={"maxlags": lag, "use_correction": True})  # n/(n−k)
+    plain = sm.OLS(D, X).fit()
+    whole = fit_model(spec, cols, D)
+    chunked = fit_model_chunks(spec, lambda: (({k: v[a:a + 4000] for k, v in cols.items()}, D[a:a + 4000])
+                                               for a in range(0, n, 4000)))
+    for fit in (whole, chunked):
+        assert fit.hac_maxlags == lag
+        np.testing.assert_allclose(list(fit.coefficients.values()), ref.params, rtol=1e-9)
+        np.testing.assert_allclose(list(fit.se.values()), ref.bse, rtol=1e-9)
+        np.testing.assert_allclose([fit.ci95_ols[k] for k in spec.names], plain.conf_int(0.05), rtol=1e-9)
+        assert fit.r2 == pytest.approx(plain.rsquared, rel=1e-9)
+        np.testing.assert_allclose(fit.residual_quantiles, np.quantile(plain.resid, [0.025, 0.975]), rtol=1e-9)

@@ -77,6 +77,29 @@ def _select(chunks: Callable[[], Iterable[np.ndarray]], k: int, gather: int) -> 
     return _from_key(prefix)
 
 
+def quantile(chunks: Callable[[], Iterable[np.ndarray]], q: float, *, gather: int = 1 << 22) -> float:
+    """``np.quantile`` (linear) of the finite values of every chunk, from the two order statistics around it."""
+    n, kept = 0, []
+    for c in chunks():
+        f = c[np.isfinite(c)]
+        n += f.size
+        if n <= gather:
+            kept.append(f)
+    if n == 0:
+        return float("nan")
+    if n <= gather:
+        return float(np.quantile(np.concatenate(kept), q))
+    kept.clear()
+    h = (n - 1) * q
+    lo = int(np.floor(h))
+    a = _select(chunks, lo, gather)
+    if lo + 1 >= n or h == lo:
+        return a
+    b = _select(chunks, lo + 1, gather)
+    t = h - lo
+    return float(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)  # numpy's own interpolation
+
+
 def median(chunks: Callable[[], Iterable[np.ndarray]], *, gather: int = 1 << 22) -> float:
     """``np.median`` of the finite values of every chunk, exactly, holding at most ``gather`` of them.
 
@@ -147,6 +170,25 @@ class LaggedProducts:
             self._head = (np.concatenate([h[0], ref])[:H], np.concatenate([h[1], sig])[:H])
         self._tail = (ref_ext[-H:] if H else ref_ext[:0], sig_ext[-H:] if H else sig_ext[:0])
 
+    def _partial_sums(self, k: int) -> tuple[float, float]:
+        """Sums of ``ref[n + k]`` and ``sig[n]`` over the ``n`` that lag ``k`` pairs."""
+        (h_ref, h_sig), (t_ref, t_sig) = self._head, self._tail
+        if k >= 0:  # ref[k:], sig[:n-k]
+            return self.sums[0] - h_ref[:k].sum(), self.sums[1] - (t_sig[t_sig.size - k:].sum() if k else 0.0)
+        return self.sums[0] - t_ref[t_ref.size + k:].sum(), self.sums[1] - h_sig[:-k].sum()  # ref[:n+k], sig[-k:]
+
+    def covariances(self) -> np.ndarray:
+        """``Σ (ref[n + k] − mean)(sig[n] − mean)`` per lag, with the whole series' means (not divided)."""
+        mean = self.sums / self.n
+        out = np.full(self.lags.size, np.nan)
+        for i, k in enumerate(self.lags):
+            if abs(k) >= self.n:
+                continue
+            s_ref, s_sig = self._partial_sums(int(k))
+            m = self.n - abs(k)
+            out[i] = self.products[i] - mean[1] * s_ref - mean[0] * s_sig + m * mean[0] * mean[1]
+        return out
+
     def correlation(self) -> np.ndarray:
         """The correlation of ``ref[n + k]`` with ``sig[n]`` per lag, as :func:`numpy.corrcoef` would
         normalise the whole series (global means and standard deviations), divided by each lag's overlap."""
@@ -154,20 +196,8 @@ class LaggedProducts:
         mean = self.sums / n
         std = np.sqrt(np.maximum(self.squares / n - mean**2, 0.0))
         std = np.where(std > 0, std, 1.0)
-        (h_ref, h_sig), (t_ref, t_sig) = self._head, self._tail
-        out = np.full(self.lags.size, -np.inf)
-        for i, k in enumerate(self.lags):
-            if abs(k) >= n:
-                continue
-            if k >= 0:  # ref[k:], sig[:n-k]
-                s_ref = self.sums[0] - h_ref[:k].sum()
-                s_sig = self.sums[1] - (t_sig[t_sig.size - k:].sum() if k else 0.0)
-            else:  # ref[:n+k], sig[-k:]
-                s_ref = self.sums[0] - t_ref[t_ref.size + k:].sum()
-                s_sig = self.sums[1] - h_sig[:-k].sum()
-            m = n - abs(k)
-            cov = self.products[i] - mean[1] * s_ref - mean[0] * s_sig + m * mean[0] * mean[1]
-            out[i] = cov / (std[0] * std[1]) / m
+        cov = self.covariances()
+        out = np.where(np.isfinite(cov), cov / (std[0] * std[1]) / np.maximum(n - np.abs(self.lags), 1), -np.inf)
         return out
 
 

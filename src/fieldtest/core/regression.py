@@ -10,10 +10,12 @@ that coefficient*.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
+from fieldtest.core.blocks import LaggedProducts, quantile
 from fieldtest.core.models import ModelSpec
 from fieldtest.errors import SignalError
 
@@ -117,6 +119,9 @@ def effective_n(residuals: np.ndarray, maxlags: int) -> float:
     return float(np.clip(n / max(denom, 1e-12), 1.0, n))
 
 
+Chunks = Callable[[], Iterable[tuple[dict[str, np.ndarray], np.ndarray]]]
+
+
 def fit_model(spec: ModelSpec, columns: dict[str, np.ndarray], D: np.ndarray) -> Fit:
     """OLS of D on the model's regressors, with HAC intervals.
 
@@ -134,41 +139,131 @@ def fit_model(spec: ModelSpec, columns: dict[str, np.ndarray], D: np.ndarray) ->
     SignalError
         Fewer samples than ten per coefficient, or a constant regressor.
     """
-    import statsmodels.api as sm
+    size = np.size(D)
+    chunk = 1 << 18
 
-    X = spec.design(columns)
-    y = np.asarray(D, dtype=float)
-    k = X.shape[1]
-    if y.size < 10 * k:
-        raise SignalError(f"{spec.name} needs at least {10 * k} samples; {y.size} are valid")
-    for name, col in zip(spec.regressors, X.T, strict=False):
-        if np.ptp(col) == 0:
+    def chunks():
+        for a in range(0, size, chunk):
+            yield {r: np.asarray(columns[r])[a:a + chunk] for r in spec.regressors}, np.asarray(D)[a:a + chunk]
+
+    return fit_model_chunks(spec, chunks)
+
+
+def fit_model_chunks(spec: ModelSpec, chunks: Chunks) -> Fit:
+    """:func:`fit_model` of samples given as consecutive chunks (``chunks()`` is called once per pass).
+
+    Memory is that of a chunk whatever the record's length. The least squares are a QR
+    factorisation updated chunk by chunk (as stable as a QR of the whole design), the HAC
+    sums and the residuals' autocovariances are lagged products carried across chunks, and
+    the residual quantiles are exact order statistics. The intervals are those of
+    statsmodels' OLS with Newey–West covariance (tested to 1e-9).
+    """
+    from scipy import linalg, stats
+
+    names, k = spec.names, len(spec.names)
+    R, n, y_sum = None, 0, 0.0
+    lo = np.full(len(spec.regressors), np.inf)
+    hi = -lo
+    for cols, y in chunks():  # pass 1: the least squares
+        X = spec.design(cols)
+        if y.size:
+            lo, hi = np.minimum(lo, X[:, :-1].min(axis=0)), np.maximum(hi, X[:, :-1].max(axis=0))
+        A = np.column_stack([X, y])
+        R = linalg.qr(A if R is None else np.vstack([R, A]), mode="r", check_finite=False)[0][: k + 1]
+        n += y.size
+        y_sum += float(y.sum())
+    if n < 10 * k:
+        raise SignalError(f"{spec.name} needs at least {10 * k} samples; {n} are valid")
+    for name, a, b in zip(spec.regressors, lo, hi, strict=True):
+        if a == b:
             raise SignalError(f"{spec.name}: regressor {name} is constant (a dead channel?)")
-    ols = sm.OLS(y, X).fit()
-    lag = andrews_lag(X, ols.resid)
-    # the HAC sandwich with statsmodels' small-sample correction n/(n−k)
-    bread = np.asarray(ols.normalized_cov_params)
-    cov = bread @ hac_sigma(X * ols.resid[:, None], lag) @ bread * (y.size / (y.size - k))
-    names = spec.names
-    from scipy import stats
+    Rx = R[:k, :k]
+    beta = linalg.solve_triangular(Rx, R[:k, k])
+    r_inv = linalg.solve_triangular(Rx, np.eye(k))
+    bread = r_inv @ r_inv.T  # (X'X)^-1
+
+    y_mean = y_sum / n
+    ssr = tss = 0.0
+    z_sum, z_sq, z_lag = np.zeros(k), np.zeros(k), np.zeros(k)
+    z_first = z_last = None
+    for cols, y in chunks():  # pass 2: the residuals, and the persistence of x·u for Andrews' bandwidth
+        X = spec.design(cols)
+        u = y - X @ beta
+        ssr += float(u @ u)
+        tss += float(((y - y_mean) ** 2).sum())
+        z = X * u[:, None]
+        if z.shape[0] == 0:
+            continue
+        if z_last is not None:
+            z_lag += z_last * z[0]
+        z_first = z[0] if z_first is None else z_first
+        z_sum += z.sum(axis=0)
+        z_sq += (z * z).sum(axis=0)
+        z_lag += (z[1:] * z[:-1]).sum(axis=0)
+        z_last = z[-1]
+    lag = _andrews(n, z_sum, z_sq, z_lag, z_first, z_last)
+
+    pairs = {(i, j): LaggedProducts(lag) for i in range(k) for j in range(i, k)}
+    resid = LaggedProducts(lag)
+    for cols, y in chunks():  # pass 3: the HAC sums and the residuals' autocovariances
+        X = spec.design(cols)
+        u = y - X @ beta
+        scores = X * u[:, None]
+        for (i, j), products in pairs.items():
+            products.add(scores[:, i], scores[:, j])
+        resid.add(u, u)
+    w = 1.0 - np.arange(1, lag + 1) / (lag + 1)
+    sigma = np.empty((k, k))
+    for (i, j), products in pairs.items():
+        c = products.products  # c[H + l] = Σ s_i[t + l] s_j[t]; c[H − l] = Σ s_j[t + l] s_i[t]
+        sigma[i, j] = sigma[j, i] = c[lag] + float(np.dot(w, c[lag + 1:] + c[lag - 1::-1]))
+    cov = bread @ sigma @ bread * (n / (n - k))  # statsmodels' small-sample correction n/(n−k)
+    acov = resid.covariances()[lag:]
+    rho = acov[1:] / acov[0]
+    n_eff_residual = float(np.clip(n / max(1.0 + 2.0 * float(np.sum(w * rho)), 1e-12), 1.0, n))
+
+    def residuals():
+        for cols, y in chunks():
+            yield y - spec.design(cols) @ beta
 
     se_hac = np.sqrt(np.diag(cov))
+    bse = np.sqrt(np.diag(bread) * ssr / (n - k))
     # each coefficient's effective n: the sample count that would give OLS its HAC variance
-    n_eff = np.clip(y.size * (np.asarray(ols.bse) / se_hac) ** 2, 1.0, float(y.size))
+    n_eff = np.clip(n * (bse / se_hac) ** 2, 1.0, float(n))
     t = stats.t.isf(0.025, np.maximum(n_eff - k, 1.0))
-    params = np.asarray(ols.params, dtype=float)
-    ci_ols = ols.conf_int(0.05)
+    t_ols = stats.t.isf(0.025, n - k)
     return Fit(
         model=spec.name,
-        coefficients=dict(zip(names, map(float, params), strict=True)),
-        ci95={n: (float(p - q * e), float(p + q * e)) for n, p, q, e in zip(names, params, t, se_hac, strict=True)},
-        ci95_ols={n: (float(a), float(b)) for n, (a, b) in zip(names, ci_ols, strict=True)},
+        coefficients=dict(zip(names, map(float, beta), strict=True)),
+        ci95={m: (float(p - q * e), float(p + q * e)) for m, p, q, e in zip(names, beta, t, se_hac, strict=True)},
+        ci95_ols={m: (float(p - t_ols * e), float(p + t_ols * e)) for m, p, e in zip(names, beta, bse, strict=True)},
         se=dict(zip(names, map(float, se_hac), strict=True)),
-        r2=float(ols.rsquared),
-        rmse=float(np.sqrt(np.mean(ols.resid**2))),
-        n=int(y.size),
+        r2=float(1.0 - ssr / tss),
+        rmse=float(np.sqrt(ssr / n)),
+        n=int(n),
         n_eff=dict(zip(names, map(float, n_eff), strict=True)),
-        n_eff_residual=effective_n(ols.resid, lag),
+        n_eff_residual=n_eff_residual,
         hac_maxlags=lag,
-        residual_quantiles=(float(np.quantile(ols.resid, 0.025)), float(np.quantile(ols.resid, 0.975))),
+        residual_quantiles=(quantile(residuals, 0.025), quantile(residuals, 0.975)),
     )
+
+
+def _andrews(n: int, z_sum, z_sq, z_lag, z_first, z_last) -> int:
+    """:func:`andrews_lag` from the sums of each column of x·u: Σz, Σz², Σz_t·z_{t−1}, and its first and last."""
+    num = den = 0.0
+    for s, sq, lagged, first, last in zip(z_sum, z_sq, z_lag, z_first, z_last, strict=True):
+        mu = s / n
+        # the demeaned sums over t = 1..n−1 (z_t) and t = 0..n−2 (z_{t−1})
+        prev_sq = (sq - last * last) - 2 * mu * (s - last) + (n - 1) * mu * mu
+        cur_sq = (sq - first * first) - 2 * mu * (s - first) + (n - 1) * mu * mu
+        cross = lagged - mu * ((s - first) + (s - last)) + (n - 1) * mu * mu
+        if prev_sq <= 0.0:
+            continue
+        rho = float(np.clip(cross / prev_sq, -0.99, 0.99))
+        s4 = float((cur_sq - 2 * rho * cross + rho * rho * prev_sq) / (n - 1)) ** 2
+        num += 4.0 * rho**2 * s4 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
+        den += s4 / (1.0 - rho) ** 4
+    if den == 0.0:
+        return 1
+    bandwidth = 1.1447 * (num / den * n) ** (1.0 / 3.0)
+    return int(np.clip(np.ceil(bandwidth), 1, max(1, n // 4)))

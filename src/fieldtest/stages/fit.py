@@ -8,7 +8,7 @@ from fieldtest.core.analytic import closed_form
 from fieldtest.core.blocks import block_rows, carry_blocks, spans
 from fieldtest.core.models import MODELS
 from fieldtest.core.peaks import PEAK_OVERLAP, PeakFinder, cerr
-from fieldtest.core.regression import fit_model
+from fieldtest.core.regression import fit_model_chunks
 from fieldtest.core.safety import ExceedanceFinder
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.errors import SignalError, StageError
@@ -31,33 +31,64 @@ DECIMATION_NOTE = (
 )
 
 
-def fit_all(cols: dict[str, np.ndarray]) -> tuple[dict, list[str]]:
-    """Fit every model whose regressors exist, on the decimated valid rows ``cols``; returns fits and warnings."""
+def fit_all(chunks, columns) -> tuple[dict, list[str]]:
+    """Fit every model whose regressors are among ``columns``; returns fits by name and warnings.
+
+    ``chunks()`` gives the decimated valid rows in consecutive chunks, once per pass.
+    """
     fits, warnings = {}, []
     for name, spec in MODELS.items():
-        missing = [r for r in spec.regressors if r not in cols]
+        missing = [r for r in spec.regressors if r not in columns]
         if missing:
             warnings.append(f"{name} skipped: no {', '.join(missing)} in this run")
             continue
-        ok = np.isfinite(cols["D"])
-        for r in spec.regressors:
-            ok &= np.isfinite(cols[r])
+
+        def rows(spec=spec):
+            for c in chunks():
+                ok = np.isfinite(c["D"])
+                for r in spec.regressors:
+                    ok &= np.isfinite(c[r])
+                yield {r: c[r][ok] for r in spec.regressors}, c["D"][ok]
+
         try:
-            fits[name] = fit_model(spec, {r: cols[r][ok] for r in spec.regressors}, cols["D"][ok])
+            fits[name] = fit_model_chunks(spec, rows)
         except SignalError as exc:
             warnings.append(f"{name} not fitted: {exc.message}")
     return fits, warnings
 
 
-def sync_effect(shifted: dict[str, np.ndarray], reference) -> dict | None:
+def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: float | None = None):
+    """The valid rows at every ``step``-th row of the filtered table, block by block, for :func:`fit_all`.
+
+    With ``lag_s``, roll and lateral are moved by that lag (each block reads beyond itself what
+    the move needs).
+    """
+    overlap = int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else 0
+    wanted = [c for c in FITTED if c in reader.columns]
+
+    def chunks():
+        for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
+            cols = reader.read([TIME_COLUMN, "valid", *wanted], lo, hi)
+            own = slice(a - lo, b - lo)
+            take = cols["valid"][own].astype(bool) & ((np.arange(a, b) % step) == 0)
+            out = {c: cols[c][own][take] for c in wanted}
+            if lag_s is not None:
+                out = {"D": out["D"], **{r: _shift(cols[TIME_COLUMN], cols[r], own, lag_s)[take]
+                                         for r in MODELS["D3"].regressors}}
+            yield out
+
+    return chunks
+
+
+def sync_effect(shifted, reference) -> dict | None:
     """What cross-correlation sync would have done to D3 on a pulse-synced run.
 
     Cross-correlation moves the posture so that it lines up with D, absorbing the measured
-    lag of D behind the posture. ``shifted`` holds the decimated rows with roll and lateral
-    moved by that lag (:func:`_shift`); D3 is refitted on them, and the relative change of C
-    and E is returned.
+    lag of D behind the posture. ``shifted`` gives the decimated rows with roll and lateral
+    moved by that lag (:func:`decimated`); D3 is refitted on them, and the relative change of
+    C and E is returned.
     """
-    fits, _ = fit_all(shifted)
+    fits, _ = fit_all(shifted, ("D", *MODELS["D3"].regressors))
     if "D3" not in fits:
         return None
     ref, new = reference.coefficients, fits["D3"].coefficients
@@ -72,14 +103,15 @@ def _shift(t: np.ndarray, x: np.ndarray, rows: slice, lag_s: float) -> np.ndarra
     return np.interp(t[rows] - lag_s, t, x, left=np.nan, right=np.nan)
 
 
-class _Pass:
-    """What one pass over the filtered table collects: the decimated rows to fit, the peaks,
-    the exceedances and the maxima."""
+#: The columns the fits need, gathered at the decimated rows.
+FITTED = ("D", *dict.fromkeys(r for spec in MODELS.values() for r in spec.regressors))
 
-    def __init__(self, params: FitParams, *, fs: float, step: int, lag_s: float | None, keep: int) -> None:
-        self.params, self.step, self.lag_s = params, step, lag_s
-        self.rows: list[dict[str, np.ndarray]] = []
-        self.shifted: list[dict[str, np.ndarray]] = []
+
+class _Pass:
+    """What one pass over the filtered table collects: the peaks, the exceedances and the maxima."""
+
+    def __init__(self, params: FitParams, *, fs: float, keep: int) -> None:
+        self.params = params
         self.peaks = PeakFinder(sfreq_hz=fs, n=params.n_peaks, min_separation_s=params.peak_separation_s, keep=keep)
         p = params
         self.events = {"D": ExceedanceFinder("D", limit=p.limit_D, min_duration_s=p.min_duration_s),
@@ -95,14 +127,6 @@ class _Pass:
         t, valid, D = cols[TIME_COLUMN][own], cols["valid"][own].astype(bool), cols["D"][own]
         ok_D = valid & np.isfinite(D)
         self.peaks.add(cols["D"], start=lo, valid=cols["valid"].astype(bool) & np.isfinite(cols["D"]), own=(a, b))
-        take = valid & ((np.arange(a, b) % self.step) == 0)
-        names = [c for c in cols if c not in (TIME_COLUMN, "valid")]
-        self.rows.append({c: cols[c][own][take] for c in names})
-        if self.lag_s is not None:
-            block = {"D": cols["D"][own][take]}
-            for r in MODELS["D3"].regressors:
-                block[r] = _shift(cols[TIME_COLUMN], cols[r], own, self.lag_s)[take]
-            self.shifted.append(block)
         pos = position[own] if position is not None else None
         self.events["D"].add(t, D, start=a, valid=ok_D, position_m=pos)
         nan = np.full(t.size, np.nan)
@@ -120,16 +144,12 @@ class _Pass:
             if x.size:
                 self.maxima[key] = max(self.maxima[key] or 0.0, float(x.max()))
 
-    @staticmethod
-    def joined(blocks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        return {c: np.concatenate([b[c] for b in blocks]) for c in blocks[0]} if blocks else {}
 
-
-def _collect(reader: TableReader, position: TableReader | None, params: FitParams, *, fs: float, step: int,
-             lag_s: float | None, block: int, keep: int) -> _Pass:
+def _collect(reader: TableReader, position: TableReader | None, params: FitParams, *, fs: float, block: int,
+             keep: int) -> _Pass:
     """One pass over the filtered table, block by block, reading beyond each block what its edges need."""
-    overlap = PEAK_OVERLAP + (int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else 0)
-    collected = _Pass(params, fs=fs, step=step, lag_s=lag_s, keep=keep)
+    collected = _Pass(params, fs=fs, keep=keep)
+    overlap = PEAK_OVERLAP
     for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
         cols = reader.read(reader.columns, lo, hi)
         pos = position.read(["position_m"], lo, hi)["position_m"] if position is not None else None
@@ -159,23 +179,22 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
     position = aligned if "position_m" in aligned.columns else None
     keep = 200 * params.n_peaks
     while True:
-        collected = _collect(reader, position, params, fs=fs, step=step, lag_s=lag, block=block, keep=keep)
+        collected = _collect(reader, position, params, fs=fs, block=block, keep=keep)
         peak_rows = collected.peaks.indices()
         if peak_rows is not None:
             break
         keep *= 8  # so many maxima near the largest ones that the separation rule needs more of them
-    fits, warnings = fit_all(_Pass.joined(collected.rows))
+    fits, warnings = fit_all(decimated(reader, block=block, step=step, fs=fs), reader.columns)
     out.warnings.extend(warnings)
     if "D3" not in fits:
         raise StageError("D3 could not be fitted: " + "; ".join(warnings))
     if lag is not None:
-        effect = sync_effect(_Pass.joined(collected.shifted), fits["D3"])
+        effect = sync_effect(decimated(reader, block=block, step=step, fs=fs, lag_s=lag), fits["D3"])
         if effect is not None:
             out.results["sync_effect"] = {"lag_s": lag, **effect}
             out.notes.append(
                 f"D leads the posture by {-lag:.3f} s (measured with the pulse); aligned by cross-correlation "
                 f"instead, this run's C would change by {effect['C_change']:+.1%} and E by {effect['E_change']:+.1%}")
-    collected.rows = collected.shifted = []
 
     peaks = []
     for i in peak_rows:
