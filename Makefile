@@ -46,7 +46,8 @@ bench: $(VENV)/.installed-test
 bench-runner: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_runner.py
 
-## make bench-memory: peak memory of ingest on one- and eight-hour CSV logs
+## make bench-memory: peak memory of whole runs (reports on) on 1, 8 and 24 h logs, of predict on 24 h of
+## posture, and one hour in small blocks against the same hour held whole
 bench-memory: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_memory.py
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -83,8 +84,10 @@ def posture_only(run: Path) -> Path:
     config = tomllib.loads((run / "run.toml").read_text())
     posture = config["sources"]["posture"]
     link = folder / posture["file"]
+    if link.is_symlink():
+        link.unlink()
     if not link.exists():
-        link.symlink_to(run / posture["file"])
+        os.link(run / posture["file"], link)  # a hard link: fieldtest refuses a symbolic link out of the run folder
     lines = [f"run_id = \"{folder.name}\"", f"leeward_side = \"{config['leeward_side']}\"", "",
              "[sources.posture]", f"format = \"{posture['format']}\"", f"file = \"{posture['file']}\"",
              f"time = \"{posture['time']}\""]

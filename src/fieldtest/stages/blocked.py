@@ -109,6 +109,7 @@ class Source:
         for a in range(0, self.n, self.block):
             yield a, self.read(columns, a, min(self.n, a + self.block + 1))
 
+    @functools.cached_property
     def median_step(self) -> float:
         """The median sample step on the wheelset clock, exactly as of the whole time column."""
         return median(lambda: (np.diff(c[TIME_COLUMN]) for _, c in self.blocks([TIME_COLUMN])))
@@ -155,7 +156,7 @@ class Resampler:
                  despiked: bool, columns: list[str] | None = None) -> None:
         self.src, self.units, self.leeward_side, self.params = src, units, leeward_side, params
         self.columns = columns or [c for c in src.reader.columns if c != TIME_COLUMN]
-        self.limit = bridge_span_s(src.median_step(), params.max_gap_samples)
+        self.limit = bridge_span_s(src.median_step, params.max_gap_samples)
         # a sample's spike test looks at medians up to two half-windows away
         self.margin = 2 * params.despike_half_window + 1 if despiked else 0
         self._spikes: Counter[str] = Counter()

@@ -102,7 +102,7 @@ def coefficients_doc(out: Path, d3: dict, agree: bool, runs: list[dict]) -> dict
     coef = {k: d3[k]["estimate"] for k in spec.names}
     se = {k: d3[k]["se"] for k in spec.names}
     samples = [_calibration_samples(out / r["run_id"] / "filter" / FILTERED, spec, coef, se,
-                                    step=(r.get("quality") or {}).get("fit_decimation") or 1) for r in runs]
+                                    step=_fit_step(out / r["run_id"])) for r in runs]
     res = np.concatenate([s[1] for s in samples])
     band = calibrate(np.concatenate([s[0] for s in samples]), res, at_peaks=np.concatenate([s[2] for s in samples]))
     covered = []
@@ -172,6 +172,12 @@ def _calibration_samples(path: Path, spec, coef: dict, se: dict, *, step: int, b
     marks = np.zeros(d_hat.size, dtype=bool)
     marks[d_hat.size - peaks["d_hat"].size:] = True
     return d_hat, residual, marks, at[3]
+
+
+def _fit_step(run: Path) -> int:
+    """The decimation the run's fit used (its fit stage's summary says it)."""
+    summary = json.loads((run / "fit" / "summary.json").read_text(encoding="utf-8"))
+    return int(summary["results"]["quality"]["fit_decimation"])
 
 
 def _cutoff(runs: list[dict]) -> float:

@@ -110,10 +110,8 @@ FITTED = ("D", *dict.fromkeys(r for spec in MODELS.values() for r in spec.regres
 class _Pass:
     """What one pass over the filtered table collects: the peaks, the exceedances and the maxima."""
 
-    def __init__(self, params: FitParams, *, fs: float, keep: int) -> None:
-        self.params = params
-        self.peaks = PeakFinder(sfreq_hz=fs, n=params.n_peaks, min_separation_s=params.peak_separation_s, keep=keep)
-        p = params
+    def __init__(self, p: FitParams, *, fs: float, keep: int) -> None:
+        self.peaks = PeakFinder(sfreq_hz=fs, n=p.n_peaks, min_separation_s=p.peak_separation_s, keep=keep)
         self.events = {"D": ExceedanceFinder("D", limit=p.limit_D, min_duration_s=p.min_duration_s),
                        "derailment": ExceedanceFinder("derailment", limit=p.limit_derailment,
                                                       min_duration_s=p.min_duration_s),
@@ -149,8 +147,7 @@ def _collect(reader: TableReader, position: TableReader | None, params: FitParam
              keep: int) -> _Pass:
     """One pass over the filtered table, block by block, reading beyond each block what its edges need."""
     collected = _Pass(params, fs=fs, keep=keep)
-    overlap = PEAK_OVERLAP
-    for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
+    for lo, a, b, hi in carry_blocks(reader.n_rows, block, PEAK_OVERLAP):
         cols = reader.read(reader.columns, lo, hi)
         pos = position.read(["position_m"], lo, hi)["position_m"] if position is not None else None
         collected.add(lo, a, b, cols, pos)

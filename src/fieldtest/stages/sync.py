@@ -62,7 +62,7 @@ def _edges(src: Source, *, falling: bool = False) -> np.ndarray:
     lo, hi = src.value_range("sync_V")
     if not hi - lo > 0:
         return np.empty(0)
-    threshold, step = (lo + hi) / 2, src.median_step()
+    threshold, step = (lo + hi) / 2, src.median_step
     found = [rising_edges(c[TIME_COLUMN], c["sync_V"], threshold=threshold, falling=falling, median_step=step)
              for _, c in src.blocks([TIME_COLUMN, "sync_V"])]
     return np.concatenate(found)
@@ -159,12 +159,11 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     w_meta, p_meta = w_reader.meta, p_reader.meta
     block = block_rows(ctx.memory_mb, len(w_reader.columns) + len(p_reader.columns) + len(INDEX_UNITS) + 2)
     lee = ctx.config.leeward_side
-    clock = find_clock(Source(w_reader, block=block), w_meta, Source(p_reader, block=block), p_meta,
-                       leeward_side=lee, params=params)
+    w_src = Source(w_reader, block=block)
+    clock = find_clock(w_src, w_meta, Source(p_reader, block=block), p_meta, leeward_side=lee, params=params)
     out = StageOutput(warnings=list(clock.warnings))
 
     fs = params.grid_rate_hz
-    w_src = Source(w_reader, block=block)
     p_src = Source(p_reader, block=block, to_wheelset=clock.to_wheelset)
     start, end = max(w_src.first_s, p_src.first_s), min(w_src.last_s, p_src.last_s)
     if end - start < 1.0:
@@ -176,7 +175,8 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     # gaps are bridged up to max_gap_samples of each source's own samples, whatever its rate
     w_res = Resampler(w_src, w_meta["units"], leeward_side=lee, params=params, despiked=False)
     p_res = Resampler(p_src, p_meta["units"], leeward_side=lee, params=params, despiked=True)
-    grid = _Grid(store.path(NAME, ".grid.tmp.parquet"), single=len(blocks) == 1)
+    # named as a temporary file, so a run killed mid-sync leaves nothing the store takes for an artefact
+    grid = _Grid(store.path(NAME, ".grid.parquet.tmp.parquet"), single=len(blocks) == 1)
     try:
         for a, b in blocks:
             g = np.arange(first + a, first + b) / fs
