@@ -183,7 +183,13 @@ def check_source(written: WrittenSource, params: IngestParams, *, memory_mb: flo
     time_label = spec.time or "(waveform timing)"
 
     def column(name: str, overlap: int = 0):
-        """The column in blocks, for the checks' passes (each block with ``overlap`` rows of the next)."""
+        """The column in blocks, for the checks' passes (each block with ``overlap`` rows of the next).
+
+        A column that is one block is read once and held for all the passes.
+        """
+        if reader.n_rows <= block:
+            whole = reader.read([name])[name]
+            return lambda: iter([(0, whole)])
         return lambda: reader.column_blocks(name, block, overlap=overlap)
 
     try:
@@ -195,8 +201,8 @@ def check_source(written: WrittenSource, params: IngestParams, *, memory_mb: flo
         _check_rate(timebase.rate_hz, nominal, spec, time_label)
         warnings = list(written.warnings)
         for c in written.conversions:
-            values = (x for _, x in column(c.name)())
-            bad = sum(int(np.count_nonzero(~np.isfinite(x))) for x in values)
+            blocks = column(c.name)
+            bad = sum(int(np.count_nonzero(~np.isfinite(x))) for _, x in blocks())
             if bad == reader.n_rows:  # nothing to work with: a dead or unconnected channel, or the wrong column
                 raise IngestError(f"has no finite value in any of its {bad} samples (NaN or empty throughout): "
                                   "a dead or unconnected sensor, or the wrong column?", signal=c.signal,
@@ -206,7 +212,6 @@ def check_source(written: WrittenSource, params: IngestParams, *, memory_mb: flo
                                 "(NaN or empty); they are invalid in every later stage")
             if c.signal == "sync":  # a pulse channel is two-valued by design
                 continue
-            blocks = column(c.name)
             problems, implausible = channel_problems_blocks(c.signal, lambda b=blocks: (x for _, x in b()),
                                                             unit_label=c.unit)
             warnings.extend(f"{source}: {w}" for w in problems)
