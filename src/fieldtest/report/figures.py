@@ -155,10 +155,11 @@ def peak_zooms(windows: list[dict[str, tuple[np.ndarray, np.ndarray]]], times_s:
     """Measured D and the models around each of the largest peaks (dotted), one panel per peak."""
     fig, axes = _figure(2.3, 1, len(windows))
     for i, (ax, series, t0) in enumerate(zip(axes[0, :], windows, times_s, strict=True), 1):
-        _models(ax, series, _plain)
-        ax.axvline(t0, color=COLORS["limit"], linewidth=0.8, linestyle=":")
+        # seconds from the peak: a day's run has times of five digits, too wide for three panels
+        _models(ax, {k: (t - t0, x) for k, (t, x) in series.items()}, _plain)
+        ax.axvline(0.0, color=COLORS["limit"], linewidth=0.8, linestyle=":")
         ax.set_title(f"P{i} at {t0:.1f} s", fontsize=8, loc="left")
-        ax.set_xlabel("time (s)", fontsize=8)
+        ax.set_xlabel("s from the peak", fontsize=8)
     axes[0, 0].set_ylabel("D", fontsize=8)
     axes[0, 0].legend(fontsize=6, loc="best")
     return to_svg(fig)
