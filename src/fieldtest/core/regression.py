@@ -87,27 +87,40 @@ def andrews_lag(X: np.ndarray, residuals: np.ndarray) -> int:
     return int(np.clip(np.ceil(bandwidth), 1, max(1, n // 4)))
 
 
-def hac_sigma(scores: np.ndarray, maxlags: int) -> np.ndarray:
-    """Newey–West's long-run covariance of ``scores`` (n × k): Bartlett weights up to ``maxlags``.
+class HacSums:
+    """Newey–West's long-run covariance of scores (n × k) given in consecutive chunks.
 
     ``Γ₀ + Σ_l w_l (Γ_l + Γ_lᵀ)`` with ``Γ_l = Σ_t u_{t+l} u_tᵀ`` and ``w_l = 1 − l/(L+1)``, as
-    statsmodels' ``S_hac_simple``; the lagged cross-products come from FFT cross-correlations
-    (one per pair of columns, both signs of the lag at once), so the cost is ``k² n log n``
-    instead of ``k² n L``: an hour at 260 Hz takes hundreds of lags.
+    statsmodels' ``S_hac_simple``. The lagged cross-products of each pair of columns are
+    carried across chunks (:class:`~fieldtest.core.blocks.LaggedProducts`, by FFT), so the
+    cost is ``k² n log n`` and the memory that of a chunk: an hour at 260 Hz takes hundreds
+    of lags.
     """
-    from scipy import fft
 
-    n, k = scores.shape
-    nfft = fft.next_fast_len(n + maxlags, real=True)
-    spectra = fft.rfft(scores, n=nfft, axis=0)
-    w = 1.0 - np.arange(1, maxlags + 1) / (maxlags + 1)
-    sigma = np.empty((k, k))
-    for i in range(k):
-        for j in range(i, k):
-            c = fft.irfft(spectra[:, i] * np.conj(spectra[:, j]), n=nfft)
-            # c[l] = Σ u_i[t+l] u_j[t]; c[-l] = Σ u_j[t+l] u_i[t]
-            sigma[i, j] = sigma[j, i] = c[0] + float(np.dot(w, c[1:maxlags + 1] + c[:-maxlags - 1:-1]))
-    return sigma
+    def __init__(self, k: int, maxlags: int) -> None:
+        self.k, self.maxlags = k, maxlags
+        self.pairs = {(i, j): LaggedProducts(maxlags) for i in range(k) for j in range(i, k)}
+
+    def add(self, scores: np.ndarray) -> None:
+        for (i, j), products in self.pairs.items():
+            products.add(scores[:, i], scores[:, j])
+
+    def sigma(self) -> np.ndarray:
+        L = self.maxlags
+        w = 1.0 - np.arange(1, L + 1) / (L + 1)
+        out = np.empty((self.k, self.k))
+        for (i, j), products in self.pairs.items():
+            c = products.products  # c[L + l] = Σ s_i[t + l] s_j[t]; c[L − l] = Σ s_j[t + l] s_i[t]
+            out[i, j] = out[j, i] = c[L] + float(np.dot(w, c[L + 1:] + c[L - 1::-1]))
+        return out
+
+
+def hac_sigma(scores: np.ndarray, maxlags: int, *, chunk: int = 1 << 18) -> np.ndarray:
+    """:class:`HacSums` of the scores of a whole record (n × k)."""
+    sums = HacSums(scores.shape[1], maxlags)
+    for a in range(0, scores.shape[0], chunk):
+        sums.add(scores[a:a + chunk])
+    return sums.sigma()
 
 
 def effective_n(residuals: np.ndarray, maxlags: int) -> float:
@@ -203,21 +216,14 @@ def fit_model_chunks(spec: ModelSpec, chunks: Chunks) -> Fit:
         z_last = z[-1]
     lag = _andrews(n, z_sum, z_sq, z_lag, z_first, z_last)
 
-    pairs = {(i, j): LaggedProducts(lag) for i in range(k) for j in range(i, k)}
-    resid = LaggedProducts(lag)
+    hac, resid = HacSums(k, lag), LaggedProducts(lag)
     for cols, y in chunks():  # pass 3: the HAC sums and the residuals' autocovariances
         X = spec.design(cols)
         u = y - X @ beta
-        scores = X * u[:, None]
-        for (i, j), products in pairs.items():
-            products.add(scores[:, i], scores[:, j])
+        hac.add(X * u[:, None])
         resid.add(u, u)
     w = 1.0 - np.arange(1, lag + 1) / (lag + 1)
-    sigma = np.empty((k, k))
-    for (i, j), products in pairs.items():
-        c = products.products  # c[H + l] = Σ s_i[t + l] s_j[t]; c[H − l] = Σ s_j[t + l] s_i[t]
-        sigma[i, j] = sigma[j, i] = c[lag] + float(np.dot(w, c[lag + 1:] + c[lag - 1::-1]))
-    cov = bread @ sigma @ bread * (n / (n - k))  # statsmodels' small-sample correction n/(n−k)
+    cov = bread @ hac.sigma() @ bread * (n / (n - k))  # statsmodels' small-sample correction n/(n−k)
     acov = resid.covariances()[lag:]
     rho = acov[1:] / acov[0]
     n_eff_residual = float(np.clip(n / max(1.0 + 2.0 * float(np.sum(w * rho)), 1e-12), 1.0, n))
