@@ -227,13 +227,6 @@ def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, 
     return arrays, read_table_meta(path)
 
 
-def table_columns(path: Path) -> list[str]:
-    """The column names of a Parquet artefact, without reading its data."""
-    import pyarrow.parquet as pq
-
-    return pq.read_schema(path).names
-
-
 def read_table_meta(path: Path) -> dict[str, Any]:
     """The fieldtest metadata of a Parquet artefact, without reading its data."""
     import pyarrow.parquet as pq
