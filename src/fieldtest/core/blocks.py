@@ -77,19 +77,22 @@ def _select(chunks: Callable[[], Iterable[np.ndarray]], k: int, gather: int) -> 
     return _from_key(prefix)
 
 
-def quantile(chunks: Callable[[], Iterable[np.ndarray]], q: float, *, gather: int = 1 << 22) -> float:
-    """``np.quantile`` (linear) of the finite values of every chunk, from the two order statistics around it."""
+def _count(chunks: Callable[[], Iterable[np.ndarray]], gather: int) -> tuple[int, np.ndarray | None]:
+    """The number of finite values over the chunks, and those values when there are at most ``gather``."""
     n, kept = 0, []
     for c in chunks():
         f = c[np.isfinite(c)]
         n += f.size
         if n <= gather:
             kept.append(f)
-    if n == 0:
-        return float("nan")
-    if n <= gather:
-        return float(np.quantile(np.concatenate(kept), q))
-    kept.clear()
+    return n, (np.concatenate(kept) if kept else np.empty(0)) if n <= gather else None
+
+
+def quantile(chunks: Callable[[], Iterable[np.ndarray]], q: float, *, gather: int = 1 << 22) -> float:
+    """``np.quantile`` (linear) of the finite values of every chunk, from the two order statistics around it."""
+    n, held = _count(chunks, gather)
+    if held is not None:
+        return float(np.quantile(held, q)) if n else float("nan")
     h = (n - 1) * q
     lo = int(np.floor(h))
     a = _select(chunks, lo, gather)
@@ -107,17 +110,9 @@ def median(chunks: Callable[[], Iterable[np.ndarray]], *, gather: int = 1 << 22)
     at most ``gather`` finite values takes one pass; a longer one a few more (16 bits of the
     value's binary key are fixed per pass). NaN when there is no finite value.
     """
-    n, kept = 0, []
-    for c in chunks():
-        f = c[np.isfinite(c)]
-        n += f.size
-        if n <= gather:
-            kept.append(f)
-    if n == 0:
-        return float("nan")
-    if n <= gather:
-        return float(np.median(np.concatenate(kept)))
-    kept.clear()
+    n, held = _count(chunks, gather)
+    if held is not None:
+        return float(np.median(held)) if n else float("nan")
     upper = _select(chunks, n // 2, gather)
     if n % 2:
         return upper

@@ -70,7 +70,7 @@ def andrews_lag(X: np.ndarray, residuals: np.ndarray) -> int:
     ρ is capped at ±0.99 (as is usual) and the lag at a quarter of the record.
     """
     n = residuals.size
-    num = den = 0.0
+    terms = []
     for column in np.asarray(X, dtype=float).T:
         z = column * residuals
         z = z - z.mean()
@@ -79,12 +79,8 @@ def andrews_lag(X: np.ndarray, residuals: np.ndarray) -> int:
             continue
         rho = float(np.clip(np.dot(z[1:], z[:-1]) / denom, -0.99, 0.99))
         s4 = float(np.mean((z[1:] - rho * z[:-1]) ** 2)) ** 2
-        num += 4.0 * rho**2 * s4 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
-        den += s4 / (1.0 - rho) ** 4
-    if den == 0.0:
-        return 1
-    bandwidth = 1.1447 * (num / den * n) ** (1.0 / 3.0)
-    return int(np.clip(np.ceil(bandwidth), 1, max(1, n // 4)))
+        terms.append((rho, s4))
+    return _bandwidth(terms, n)
 
 
 class HacSums:
@@ -256,7 +252,7 @@ def fit_model_chunks(spec: ModelSpec, chunks: Chunks) -> Fit:
 
 def _andrews(n: int, z_sum, z_sq, z_lag, z_first, z_last) -> int:
     """:func:`andrews_lag` from the sums of each column of x·u: Σz, Σz², Σz_t·z_{t−1}, and its first and last."""
-    num = den = 0.0
+    terms = []
     for s, sq, lagged, first, last in zip(z_sum, z_sq, z_lag, z_first, z_last, strict=True):
         mu = s / n
         # the demeaned sums over t = 1..n−1 (z_t) and t = 0..n−2 (z_{t−1})
@@ -267,8 +263,14 @@ def _andrews(n: int, z_sum, z_sq, z_lag, z_first, z_last) -> int:
             continue
         rho = float(np.clip(cross / prev_sq, -0.99, 0.99))
         s4 = float((cur_sq - 2 * rho * cross + rho * rho * prev_sq) / (n - 1)) ** 2
-        num += 4.0 * rho**2 * s4 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
-        den += s4 / (1.0 - rho) ** 4
+        terms.append((rho, s4))
+    return _bandwidth(terms, n)
+
+
+def _bandwidth(terms: list[tuple[float, float]], n: int) -> int:
+    """Andrews' Bartlett bandwidth from each column's AR(1) ``(ρ, σ⁴)``, rounded up, within 1..n/4."""
+    num = sum(4.0 * rho**2 * s4 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2) for rho, s4 in terms)
+    den = sum(s4 / (1.0 - rho) ** 4 for rho, s4 in terms)
     if den == 0.0:
         return 1
     bandwidth = 1.1447 * (num / den * n) ** (1.0 / 3.0)
