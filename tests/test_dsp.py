@@ -174,8 +174,31 @@ def test_spectral_peak_finds_a_mode_and_its_uncertainty_covers(zeta, red):
         errors.append(abs(peak.freq_hz - f_peak))
         covered += errors[-1] <= peak.uncertainty_hz
         assert not peak.at_band_edge
-    assert np.mean(np.array(errors) <= 0.03) >= 0.85
+    assert np.mean(np.array(errors) <= 0.03) >= 0.925
     assert covered / 40 >= 0.9
+
+
+def test_spectral_peak_is_not_pulled_down_by_wind():
+    """Wind content rising toward 0 Hz pulls the highest bin below the mode; the fitted resonance is not pulled.
+
+    On these 40 records the highest bin, refined by a parabola, is 0.008 Hz low on average.
+    """
+    from fieldtest.core.spectral_peak import spectral_peak
+
+    rng = np.random.default_rng(5)
+    f_peak = 0.48 * np.sqrt(1 - 2 * 0.1**2)
+    errors = [spectral_peak(_resonance(0.48, 0.1, rng, red=1.0), sfreq_hz=260.0).freq_hz - f_peak for _ in range(40)]
+    assert abs(np.mean(errors)) <= 0.004
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.2])
+def test_spectral_peak_reports_the_modes_damping(zeta):
+    from fieldtest.core.spectral_peak import spectral_peak
+
+    rng = np.random.default_rng(7)
+    damping = [spectral_peak(_resonance(0.48, zeta, rng), sfreq_hz=260.0).damping_ratio for _ in range(20)]
+    assert None not in damping
+    assert np.median(damping) == pytest.approx(zeta, abs=0.02)
 
 
 def test_spectral_peak_flags_a_spectrum_rising_to_the_band_edge():

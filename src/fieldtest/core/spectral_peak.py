@@ -4,11 +4,21 @@ A single periodogram's highest bin is a poor estimate of a mode's frequency: eac
 random process's periodogram scatters by 100 % whatever the record length, so the highest
 bin wanders over the resonance (and onto a band edge where low-frequency wind content
 rises), and its "resolution" 1/T overstates the accuracy. Here the spectrum is a Welch
-average of Hann segments (50 % overlap), the peak is the highest interior local maximum in
-the band, refined by a parabola through the log spectrum, and its uncertainty comes from
-the delete-one-segment jackknife of the peak frequency (Thomson and Chave 1991), with a t
-quantile. The half-power width says how sharp the resonance is. A peak at the band's edge,
-or one that rises less than a factor of two above the band's median, is flagged.
+average of Hann segments (50 % overlap), and the peak is found in two steps:
+
+1. the highest interior local maximum in the band;
+2. around it, a single-degree-of-freedom resonance on a power-law background is fitted to
+   the log spectrum by least squares, and the peak is the resonance's own peak, f₀·√(1−2ζ²).
+
+The second step matters on field data: wind puts a background under the roll mode that
+rises toward 0 Hz, and the highest bin of the sum sits below the mode's peak (by 0.008 Hz
+on average, and by up to 0.07 Hz, for a 0.48 Hz mode at 10 % damping under wind-coloured
+forcing on 180 s records). Where the fit fails, or its frequency or damping lands on the
+bounds, the peak falls back to a parabola through the log spectrum at the highest bin. Its
+uncertainty comes from the delete-a-group jackknife of the whole estimate over the segments
+(Thomson and Chave 1991; at most 20 groups of consecutive segments), with a t quantile. The half-power width says how sharp the resonance is. A
+peak at the band's edge, or one that rises less than a factor of two above the band's
+median, is flagged.
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy import fft as sp_fft
+from scipy import optimize
 from scipy import signal as sp_signal
 from scipy import stats
 
@@ -36,6 +47,7 @@ class SpectralPeak:
     at_band_edge: bool  # the band's highest value is at its edge: the peak may lie outside the band
     clear: bool  # a local maximum at least twice the band's median, with both half-power points in the band
     next_peaks: list[tuple[float, float]] = field(default_factory=list)  # (Hz, PSD) of the next maxima
+    damping_ratio: float | None = None  # ζ of the fitted resonance; None when the parabola was used
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -69,6 +81,62 @@ def _refine(f: np.ndarray, p: np.ndarray, k: int) -> float:
     denom = a - 2 * b + c
     delta = 0.5 * (a - c) / denom if denom < 0 else 0.0
     return float(f[k] + np.clip(delta, -0.5, 0.5) * (f[1] - f[0]))
+
+
+_ZETA = (0.005, 0.7)  # the damping ratios a fitted resonance may have
+_GROUPS = 20  # at most this many groups of segments in the jackknife
+
+
+class _Resonance:
+    """log PSD ≈ log(A / ((f₀² − f²)² + (2ζf₀f)²) + B·(f/f_k)^−β) on the bins around a peak."""
+
+    def __init__(self, f: np.ndarray, k: int, lo: int, hi: int, width_hz: float | None) -> None:
+        df = float(f[1] - f[0])
+        reach = max(4, int(np.ceil(3 * (width_hz or 4 * df) / df)))
+        self.a, self.b = max(lo, k - reach), min(hi, k + reach)
+        self.f, self.fk, self.df = f[self.a: self.b + 1], float(f[k]), df
+        self.lower = [-np.inf, float(f[self.a]), _ZETA[0], -np.inf, -2.0]
+        self.upper = [np.inf, float(f[self.b]), _ZETA[1], np.inf, 8.0]
+
+    def _log_model(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model's log PSD on the window's bins, and its Jacobian."""
+        log_a, f0, zeta, log_b, beta = theta
+        f, g = self.f, 2 * zeta * f0 * self.f
+        d = (f0 * f0 - f * f) ** 2 + g * g
+        u = log_a - np.log(d)
+        v = log_b - beta * np.log(f / self.fk)
+        out = np.logaddexp(u, v)
+        wu = np.exp(u - out)
+        jac = np.column_stack([wu, -wu * (4 * f0 * (f0 * f0 - f * f) + 2 * g * 2 * zeta * f) / d,
+                               -wu * 2 * g * 2 * f0 * f / d, 1 - wu, -(1 - wu) * np.log(f / self.fk)])
+        return out, jac
+
+    def start(self, p: np.ndarray, width_hz: float | None) -> np.ndarray:
+        """A first guess from the bin peak, its half-power width and the window's ends."""
+        zeta = float(np.clip((width_hz or 4 * self.df) / (2 * self.fk), 0.02, 0.5))
+        pk = float(p[self.a: self.b + 1].max())
+        base = max(min(p[self.a], p[self.b]), pk * 1e-6)
+        return np.array([np.log(pk) + np.log((2 * zeta * self.fk**2) ** 2), self.fk, zeta, np.log(base / 2), 2.0])
+
+    def fit(self, p: np.ndarray, theta0: np.ndarray) -> tuple[float, float, np.ndarray] | None:
+        """The resonance's peak frequency, its damping ratio and the parameters; None when the fit is not to be trusted."""
+        if self.b - self.a + 1 < 7 or not np.all(p[self.a: self.b + 1] > 0):
+            return None
+        log_p = np.log(p[self.a: self.b + 1])
+        theta0 = np.clip(theta0, np.array(self.lower) + 1e-9, np.array(self.upper) - 1e-9)
+        try:
+            r = optimize.least_squares(lambda th: self._log_model(th)[0] - log_p, theta0,
+                                       jac=lambda th: self._log_model(th)[1],
+                                       bounds=(self.lower, self.upper), x_scale="jac")
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        _, f0, zeta, _, _ = r.x
+        span = self.upper[1] - self.lower[1]
+        pinned = (min(f0 - self.lower[1], self.upper[1] - f0) < 1e-3 * span
+                  or not (_ZETA[0] * 1.01 < zeta < _ZETA[1] * 0.99))
+        if not r.success or pinned:
+            return None
+        return float(f0 * np.sqrt(1 - 2 * zeta * zeta)), float(zeta), r.x
 
 
 def _half_power(f: np.ndarray, p: np.ndarray, k: int, lo: int, hi: int) -> float | None:
@@ -149,21 +217,30 @@ def peak_of_segments(f: np.ndarray, S: np.ndarray, *, band_hz: tuple[float, floa
     at_edge = bool(np.argmax(band) in (0, band.size - 1) and band.max() > p[k])
     width = _half_power(f, p, k, lo, hi)
     clear = bool(width is not None and p[k] >= 2.0 * np.median(band) and not at_edge)
-    freq = _refine(f, p, k)
-    # delete-one-segment jackknife of the peak frequency, each time searched near the full peak
+    resonance = _Resonance(f, k, lo, hi, width)
+    fitted = resonance.fit(p, resonance.start(p, width))
+    freq, zeta = (fitted[0], fitted[1]) if fitted else (_refine(f, p, k), None)
+    # delete-a-group jackknife of the whole estimate (groups of consecutive segments, at most
+    # _GROUPS of them), each time searched near the full peak
     df = float(f[1] - f[0])
     reach = max(2, int(np.ceil((width or 4 * df) / df)))
+    groups = np.array_split(np.arange(K), min(K, _GROUPS))
     pseudo = []
-    for i in range(K):
-        p_i = (p * K - S[i]) / (K - 1)
-        near = _interior_maxima(p_i, max(lo, k - reach), min(hi, k + reach))
-        j = int(near[np.argmax(p_i[near])]) if near.size else k
-        pseudo.append(_refine(f, p_i, j))
+    for g in groups:
+        p_g = (p * K - S[g].sum(axis=0)) / (K - g.size)
+        again = resonance.fit(p_g, fitted[2]) if fitted else None
+        if again:
+            pseudo.append(again[0])
+            continue
+        near = _interior_maxima(p_g, max(lo, k - reach), min(hi, k + reach))
+        j = int(near[np.argmax(p_g[near])]) if near.size else k
+        pseudo.append(_refine(f, p_g, j))
     pseudo = np.asarray(pseudo)
-    se = float(np.sqrt((K - 1) / K * np.sum((pseudo - pseudo.mean()) ** 2)))
+    G = len(groups)
+    se = float(np.sqrt((G - 1) / G * np.sum((pseudo - pseudo.mean()) ** 2)))
     # the jackknife of overlapping segments runs short on broad peaks; a resonance of half-power
     # width w, seen through K averaged periodograms, cannot be located better than about w/(2√K)
     floor = 1.959963984540054 * (width or 0.0) / (2.0 * np.sqrt(K))
-    uncertainty = max(float(stats.t.isf(0.025, K - 1)) * se, floor, df / 2)
+    uncertainty = float(max(stats.t.isf(0.025, G - 1) * se, floor, df / 2))
     nxt = [(_refine(f, p, int(j)), float(p[j])) for j in order[1: n_next + 1]]
-    return SpectralPeak(freq, uncertainty, width, float(p[k]), df, K, at_edge, clear, nxt)
+    return SpectralPeak(freq, uncertainty, width, float(p[k]), df, K, at_edge, clear, nxt, zeta)

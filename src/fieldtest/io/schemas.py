@@ -45,10 +45,14 @@ class SpectralPeak(_Doc):
 
 
 class Spectrum(_Doc):
-    dominant_hz: Number = Field(description="Hz; the highest interior peak of a Welch-averaged PSD inside band_hz, "
-                                            "refined between bins")
-    uncertainty_hz: Number = Field(description="Hz; 95 % half-width of dominant_hz (jackknife over the segments, "
-                                               "t quantile; at least w/(2√n_segments)·1.96 and half a bin)")
+    dominant_hz: Number = Field(description="Hz; the peak of a resonance on a power-law background fitted to a "
+                                            "Welch-averaged PSD around its highest interior maximum inside "
+                                            "band_hz (a parabola between bins where the fit fails)")
+    uncertainty_hz: Number = Field(description="Hz; 95 % half-width of dominant_hz (delete-a-group jackknife over "
+                                               "the segments, t quantile; at least w/(2√n_segments)·1.96 and half "
+                                               "a bin)")
+    damping_ratio: Number = Field(None, description="1; the fitted resonance's damping ratio ζ; null where the "
+                                                    "parabola was used")
     half_power_width_hz: Number = Field(description="Hz; width of the peak at half its power; null when the "
                                                     "spectrum does not fall to half power inside the band")
     amplitude: Number = Field(description="the single-sided amplitude spectrum's peak there, in the signal's unit "

@@ -20,7 +20,7 @@ from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import SpectrumParams
 from fieldtest.stages.sync import ALIGNED
 
-NAME, VERSION = "spectrum", 3
+NAME, VERSION = "spectrum", 4
 
 #: results.json key → aligned column.
 SIGNALS = {"roll": "roll_deg", "lateral": "lateral_m", "D": "D", "ay_bogie": "ay_bogie_mps2",
@@ -175,6 +175,7 @@ def _describe(peak, spec: Spectrum, params: SpectrumParams) -> dict:
         "dominant_hz": peak.freq_hz,
         "uncertainty_hz": peak.uncertainty_hz,
         "half_power_width_hz": peak.half_power_width_hz,
+        "damping_ratio": peak.damping_ratio,
         "amplitude": amplitude_at(peak.freq_hz),
         "resolution_hz": peak.resolution_hz,
         "band_hz": list(params.band_hz),
