@@ -127,7 +127,7 @@ class _Resonance:
         try:
             r = optimize.least_squares(lambda th: self._log_model(th)[0] - log_p, theta0,
                                        jac=lambda th: self._log_model(th)[1],
-                                       bounds=(self.lower, self.upper), x_scale="jac")
+                                       bounds=(self.lower, self.upper), x_scale="jac", ftol=1e-6, xtol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             return None
         _, f0, zeta, _, _ = r.x
