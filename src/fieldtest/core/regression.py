@@ -87,28 +87,45 @@ class HacSums:
     """Newey–West's long-run covariance of scores (n × k) given in consecutive chunks.
 
     ``Γ₀ + Σ_l w_l (Γ_l + Γ_lᵀ)`` with ``Γ_l = Σ_t u_{t+l} u_tᵀ`` and ``w_l = 1 − l/(L+1)``, as
-    statsmodels' ``S_hac_simple``. The lagged cross-products of each pair of columns are
-    carried across chunks (:class:`~fieldtest.core.blocks.LaggedProducts`, by FFT), so the
-    cost is ``k² n log n`` and the memory that of a chunk: an hour at 260 Hz takes hundreds
-    of lags.
+    statsmodels' ``S_hac_simple``. Each chunk's rows are the later samples of their pairs;
+    their partners lie in the chunk or in the last L rows of the chunks before, which are
+    carried. The lagged products of every ordered pair of columns come from one FFT per
+    column of the chunk and of the chunk with its carried rows, so a chunk costs ``2k`` FFTs
+    and ``k`` inverse ones of k columns each, and the memory is that of a chunk: an hour at 260 Hz takes
+    hundreds of lags.
     """
 
     def __init__(self, k: int, maxlags: int) -> None:
         self.k, self.maxlags = k, maxlags
-        self.pairs = {(i, j): LaggedProducts(maxlags) for i in range(k) for j in range(i, k)}
+        self.gamma = np.zeros((maxlags + 1, k, k))  # gamma[l, i, j] = Σ u_i[t + l] u_j[t]
+        self._tail = np.empty((0, k))
 
     def add(self, scores: np.ndarray) -> None:
-        for (i, j), products in self.pairs.items():
-            products.add(scores[:, i], scores[:, j])
+        from scipy import fft as sp_fft
+
+        c = np.asarray(scores, dtype=float)
+        m, L = c.shape[0], self.maxlags
+        if m == 0:
+            return
+        ext = np.vstack([self._tail, c])
+        T = self._tail.shape[0]
+        size = sp_fft.next_fast_len(ext.shape[0] + m + L, real=True)
+        C = sp_fft.rfft(c, n=size, axis=0)
+        E = sp_fft.rfft(ext, n=size, axis=0)
+        lags = np.arange(L + 1)
+        lags = lags[T - lags >= -(m - 1)]
+        at = (T - lags) % size
+        for i in range(self.k):  # one column at a time: the memory of k, not k², inverse FFTs
+            # corr[s, j] = Σ_p c_i[p] ext_j[p + s]; the pair at lag l is s = T − l (negative: wrapped)
+            corr = sp_fft.irfft(np.conj(C[:, i, None]) * E, n=size, axis=0)
+            self.gamma[lags, i, :] += corr[at]
+        self._tail = ext[-L:] if L else ext[:0]
 
     def sigma(self) -> np.ndarray:
         L = self.maxlags
         w = 1.0 - np.arange(1, L + 1) / (L + 1)
-        out = np.empty((self.k, self.k))
-        for (i, j), products in self.pairs.items():
-            c = products.products  # c[L + l] = Σ s_i[t + l] s_j[t]; c[L − l] = Σ s_j[t + l] s_i[t]
-            out[i, j] = out[j, i] = c[L] + float(np.dot(w, c[L + 1:] + c[L - 1::-1]))
-        return out
+        lagged = np.tensordot(w, self.gamma[1:], axes=1)
+        return self.gamma[0] + lagged + lagged.T
 
 
 def hac_sigma(scores: np.ndarray, maxlags: int, *, chunk: int = 1 << 18) -> np.ndarray:

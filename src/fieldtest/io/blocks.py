@@ -4,13 +4,16 @@ A :class:`TableReader` reads any row range of an artefact, touching only the row
 that hold it; a :class:`TableWriter` appends blocks as row groups and replaces the target
 atomically when it is closed without error (an interrupted stage leaves no artefact that
 looks complete). A table written in one block goes through :func:`write_table`, so it is
-also handed to the next stage in memory; a table of many blocks is not, by design: the
-hand-off must not hold what the block size is there to bound.
+also handed to the next stage in memory. A table of many blocks is handed on too while it
+fits the hand-off's budget (:data:`~fieldtest.io.store.HELD`, 256 MB): an hour's tables do,
+a day's do not, and those are read back block by block, so the hand-off never holds what
+the block size is there to bound.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -18,7 +21,17 @@ from typing import Any
 import numpy as np
 
 from fieldtest.errors import StageError
-from fieldtest.io.store import HELD, META_KEY, atomic_path, dumps_json, read_table_meta, write_table
+from fieldtest.io.store import (
+    HELD,
+    META_KEY,
+    arrow_table,
+    as_read,
+    atomic_path,
+    column_array,
+    dumps_json,
+    read_table_meta,
+    write_table,
+)
 
 #: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
 #: block read touches little more than it needs.
@@ -46,10 +59,11 @@ class TableReader:
         """Rows ``[start, stop)`` of ``columns`` as float or bool arrays (own copies when sliced)."""
         stop = self.n_rows if stop is None else min(stop, self.n_rows)
         start = max(0, start)
-        if start == 0 and stop == self.n_rows:
-            held = HELD.get(self.path, columns)
-            if held is not None:
+        held = HELD.get(self.path, columns)
+        if held is not None:
+            if start == 0 and stop == self.n_rows:
                 return held[0]
+            return {c: np.array(a[start:stop]) for c, a in held[0].items()}
         if stop <= start:
             return {c: np.empty(0) for c in columns}
         first = int(np.searchsorted(self._starts, start, side="right") - 1)
@@ -60,7 +74,7 @@ class TableReader:
         table = self._file.read_row_groups(list(range(first, last)), columns=columns)
         offset = start - int(self._starts[first])
         table = table.slice(offset, stop - start)
-        return {c: table.column(c).to_numpy() for c in columns}
+        return {c: column_array(table.column(c)) for c in columns}
 
     def rows_between(self, t0: float, t1: float, *, column: str = "time_s") -> tuple[int, int]:
         """``[i, j)``: the rows whose ``column`` (increasing) lies in ``[t0, t1]``, read one row group at a time."""
@@ -86,7 +100,8 @@ class TableWriter:
     """Blocks of equal-length columns appended to a Parquet artefact with ``meta`` in its metadata.
 
     Use as a context manager; :meth:`write` takes one block. A table that ends as a single
-    block is written with :func:`write_table` (and so handed on in memory). Metadata may be
+    block is written with :func:`write_table` (and so handed on in memory); one of many
+    blocks is handed on when all of them fit the hand-off's budget. Metadata may be
     completed after the blocks (``writer.meta.update(...)``): it is written when the table closes.
     """
 
@@ -97,6 +112,8 @@ class TableWriter:
         self._writer = None
         self._stack = contextlib.ExitStack()
         self.n_rows = 0
+        self._held: list[dict[str, np.ndarray]] | None = []  # copies of the blocks, while they fit HELD's budget
+        self._held_bytes = 0
 
     def __enter__(self) -> TableWriter:
         return self
@@ -113,18 +130,23 @@ class TableWriter:
         self._append(cols)
 
     def _open(self, first: dict[str, np.ndarray]) -> None:
-        import pyarrow as pa
         import pyarrow.parquet as pq
 
         tmp = self._stack.enter_context(atomic_path(self.path))
         # the fieldtest metadata goes into the footer at close, once the stage has completed it
-        self._writer = pq.ParquetWriter(tmp, pa.table(first).schema, compression="lz4", use_dictionary=False)
+        self._writer = pq.ParquetWriter(tmp, arrow_table(first).schema, compression="lz4", use_dictionary=False)
         self._append(first)
 
     def _append(self, cols: dict[str, np.ndarray]) -> None:
-        import pyarrow as pa
 
-        self._writer.write_table(pa.table(cols), row_group_size=ROW_GROUP)
+        table = arrow_table(cols)
+        self._writer.write_table(table, row_group_size=ROW_GROUP)
+        if self._held is not None:
+            self._held_bytes += sum(a.nbytes for a in cols.values())
+            if self._held_bytes <= HELD.budget_bytes:
+                self._held.append(as_read(table))
+            else:
+                self._held = None  # too large to hand on: later stages read it back in blocks
 
     def __exit__(self, exc_type, exc, tb) -> None:
         with self._stack:
@@ -135,8 +157,16 @@ class TableWriter:
             if self._writer is None:
                 write_table(self.path, self._first or {}, self.meta)
                 return
-            self._writer.add_key_value_metadata({META_KEY.decode(): dumps_json(self.meta)})
+            meta_json = dumps_json(self.meta)
+            self._writer.add_key_value_metadata({META_KEY.decode(): meta_json})
             self._writer.close()
+        if self._held:
+            blocks, self._held = self._held, None
+            arrays = {}
+            for name in list(blocks[0]):
+                arrays[name] = np.concatenate([b.pop(name) for b in blocks])
+                arrays[name].flags.writeable = False
+            HELD.put(self.path, arrays, json.loads(meta_json))
 
 
 __all__ = ["ROW_GROUP", "TableReader", "TableWriter"]

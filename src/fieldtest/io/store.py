@@ -190,27 +190,71 @@ def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str
     reads it from memory; the file is written all the same, for the lock record and for
     runs in other processes.
     """
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    table = pa.table({name: np.asarray(values) for name, values in columns.items()})
+    table = arrow_table(columns)
     meta_json = dumps_json(meta)
     table = table.replace_schema_metadata({META_KEY: meta_json.encode("utf-8")})
     with atomic_file(path) as fh:
         # lz4 and no dictionary pages: intermediate artefacts are written and read once per
         # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x)
         pq.write_table(table, fh, compression="lz4", use_dictionary=False)
-    HELD.put(path, _as_read(table), json.loads(meta_json))
+    HELD.put(path, as_read(table), json.loads(meta_json))
 
 
-def _as_read(table) -> dict[str, np.ndarray]:
+def as_read(table) -> dict[str, np.ndarray]:
     """The table's columns as Parquet gives them back: own, read-only copies."""
     out = {}
     for name in table.column_names:
-        a = np.array(table.column(name).to_numpy(), copy=True)
+        a = np.array(column_array(table.column(name)), copy=True)
         a.flags.writeable = False
         out[name] = a
     return out
+
+
+def arrow_table(columns: Mapping[str, np.ndarray]):
+    """Equal-length NumPy arrays as a pyarrow Table, without copying numbers.
+
+    ``pa.table`` does the same, but it imports pandas on the way (a third of a second, once
+    per process). Numbers become Arrow arrays over the same memory; booleans are packed
+    into bits, as Arrow stores them; anything else is left to ``pa.array``.
+    """
+    import pyarrow as pa
+
+    arrays = []
+    for values in columns.values():
+        a = np.ascontiguousarray(values)
+        if a.dtype == bool:
+            arrays.append(pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(np.packbits(a, bitorder="little"))]))
+        elif a.dtype.kind in "fiu" and a.ndim == 1 and a.dtype.isnative:
+            arrays.append(pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)]))
+        else:
+            arrays.append(pa.array(a))
+    return pa.Table.from_arrays(arrays, names=list(columns))
+
+
+def column_array(column) -> np.ndarray:
+    """A pyarrow column as NumPy gives it: a view of one chunk of numbers without nulls, else a copy.
+
+    ``ChunkedArray.to_numpy`` does the same, but its converter imports pandas (a third of a
+    second, once per process) even for plain floats; DLPack does not. Booleans, which Arrow
+    packs into bits, go through a cast to bytes. Anything else (nulls, strings, time stamps)
+    is left to ``to_numpy``.
+    """
+    import pyarrow as pa
+
+    chunks = column.chunks
+    kind = column.type
+    if not chunks or column.null_count or not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
+                                               or pa.types.is_boolean(kind)):
+        return column.to_numpy()
+    if pa.types.is_boolean(kind):
+        import pyarrow.compute as pc
+
+        return np.concatenate([np.from_dlpack(pc.cast(c, pa.uint8())).view(bool) for c in chunks])
+    if len(chunks) == 1:
+        return np.from_dlpack(chunks[0])
+    return np.concatenate([np.from_dlpack(c) for c in chunks])
 
 
 def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -222,8 +266,8 @@ def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, 
         return held
     if not path.is_file():
         raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
-    table = pq.read_table(path, columns=columns)
-    arrays = {name: table.column(name).to_numpy() for name in table.column_names}
+    table = pq.ParquetFile(path).read(columns=columns)  # not pq.read_table, whose dataset layer imports pandas
+    arrays = {name: column_array(table.column(name)) for name in table.column_names}
     return arrays, read_table_meta(path)
 
 

@@ -10,10 +10,18 @@ from fieldtest.errors import UnitError
 
 @lru_cache(maxsize=1)
 def registry():
-    """The shared pint registry (built once: it takes a few hundred milliseconds)."""
+    """The shared pint registry, built once per process.
+
+    Parsing pint's definitions takes about 0.17 s; pint's own cache of the parsed definitions
+    (in the user's cache folder) makes it about 0.04 s. Where that folder cannot be used,
+    the definitions are parsed.
+    """
     import pint
 
-    return pint.UnitRegistry()
+    try:
+        return pint.UnitRegistry(cache_folder=":auto:")
+    except Exception:  # noqa: BLE001 - any failure of the cache only costs the parsing
+        return pint.UnitRegistry()
 
 
 def _is_angle(unit) -> bool:
