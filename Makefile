@@ -31,11 +31,12 @@ test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
-## (notebook, CSV floor, PDF, --jobs 2), every results.json number against the commit before
-## the speed work (NUMBERS_BASELINE), and ingest of every format beside the commit before the
-## readers package (BENCH_BASELINE)
+## (notebook, CSV floor, PDF, --jobs 2), every results.json number against the last commit
+## that changed a number on purpose (NUMBERS_BASELINE: the dominant frequency's resonance
+## fit), and ingest of every format beside the commit before the readers package
+## (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
-NUMBERS_BASELINE ?= 5c78a4c
+NUMBERS_BASELINE ?= 0ed31c9
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf

@@ -139,3 +139,66 @@ def test_a_written_table_is_handed_on_from_memory_exactly_as_the_file_reads(tmp_
     assert small.get(path, None) is not None
     small.put(tmp_path / "sync" / "aligned.parquet", {"x": np.zeros(2000)}, {})
     assert small.entries == {}
+
+
+def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    from fieldtest.io import store
+    from fieldtest.io.blocks import TableReader, TableWriter
+
+    rng = np.random.default_rng(0)
+    blocks = [{"time_s": np.arange(a, a + 500) / 260.0, "valid": rng.random(500) > 0.1,
+               "D": rng.standard_normal(500)} for a in range(0, 1500, 500)]
+    path = tmp_path / "filter" / "filtered.parquet"
+    with TableWriter(path, {"grid_rate_hz": 260.0}) as writer:
+        for block in blocks:
+            writer.write(block)
+    assert pq.ParquetFile(path).metadata.num_row_groups == 3
+    assert store.HELD.get(path, None) is not None
+    reader = TableReader(path)
+    from_memory = reader.read(["valid", "D"], 400, 1100)
+    store.HELD.entries.clear()
+    from_file = reader.read(["valid", "D"], 400, 1100)
+    for name in from_file:
+        assert from_memory[name].dtype == from_file[name].dtype
+        np.testing.assert_array_equal(from_memory[name], from_file[name])
+    np.testing.assert_array_equal(from_file["D"], np.concatenate([b["D"] for b in blocks])[400:1100])
+    # a table larger than the hand-off's budget is read back from its file
+    monkeypatch.setattr(store.HELD, "budget_bytes", 20_000)
+    with TableWriter(path, {"grid_rate_hz": 260.0}) as writer:
+        for block in blocks:
+            writer.write(block)
+    assert store.HELD.get(path, None) is None
+    assert reader.read(["D"], 0, 10)["D"].size == 10
+
+
+@pytest.mark.parametrize("values", [np.linspace(0, 1, 7), np.float32([1.5, np.nan, -2]), np.arange(5, dtype=np.int16),
+                                    np.array([True, False, True, True, False, False, True, True, True]),
+                                    np.arange(10.0)[::2]])
+def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
+    import pyarrow as pa
+
+    from fieldtest.io.store import arrow_table, column_array
+
+    ours, theirs = arrow_table({"x": values}), pa.table({"x": values})
+    assert ours.schema == theirs.schema and ours.column("x").null_count == theirs.column("x").null_count == 0
+    np.testing.assert_array_equal(ours.column("x").to_numpy(), theirs.column("x").to_numpy())  # NaN is NaN
+    two_chunks = pa.chunked_array([ours.column("x").chunk(0), ours.column("x").chunk(0)])
+    for column in (ours.column("x"), two_chunks):
+        got, want = column_array(column), column.to_numpy()
+        assert got.dtype == want.dtype
+        np.testing.assert_array_equal(got, want)
+
+
+def test_a_run_does_not_import_pandas(tmp_path):
+    """pyarrow's pa.table and to_numpy import pandas (a quarter of a second); fieldtest goes around them."""
+    import subprocess
+    import sys
+
+    run = write_simple_run(tmp_path / "raw")
+    code = ("import sys; from pathlib import Path; from fieldtest.runner.run import process_run; "
+            f"o = process_run(Path({str(run)!r}), Path({str(tmp_path / 'out')!r})); "
+            "assert o.status == 'ok', o; print('pandas' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False", done.stderr
