@@ -127,7 +127,7 @@ class _Resonance:
         try:
             r = optimize.least_squares(lambda th: self._log_model(th)[0] - log_p, theta0,
                                        jac=lambda th: self._log_model(th)[1],
-                                       bounds=(self.lower, self.upper), x_scale="jac", ftol=1e-6, xtol=1e-6)
+                                       bounds=(self.lower, self.upper), x_scale="jac", ftol=1e-10, xtol=1e-10)
         except (ValueError, np.linalg.LinAlgError):
             return None
         _, f0, zeta, _, _ = r.x
@@ -218,7 +218,10 @@ def peak_of_segments(f: np.ndarray, S: np.ndarray, *, band_hz: tuple[float, floa
     width = _half_power(f, p, k, lo, hi)
     clear = bool(width is not None and p[k] >= 2.0 * np.median(band) and not at_edge)
     resonance = _Resonance(f, k, lo, hi, width)
-    fitted = resonance.fit(p, resonance.start(p, width))
+    # no resonance is fitted where the band's highest value is at its edge: the peak found is
+    # then a minor one, and the model's optimum can jump between far-apart frequencies on a
+    # change in the last digit of the spectrum
+    fitted = None if at_edge else resonance.fit(p, resonance.start(p, width))
     freq, zeta = (fitted[0], fitted[1]) if fitted else (_refine(f, p, k), None)
     # delete-a-group jackknife of the whole estimate (groups of consecutive segments, at most
     # _GROUPS of them), each time searched near the full peak
