@@ -36,7 +36,7 @@ test: $(VENV)/.installed-test
 ## fit), and ingest of every format beside the commit before the readers package
 ## (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
-NUMBERS_BASELINE ?= 0ed31c9
+NUMBERS_BASELINE ?= bc20464
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf

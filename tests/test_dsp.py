@@ -222,3 +222,13 @@ def test_spectral_peak_of_a_sine_lands_within_half_a_bin():
     peak = spectral_peak(x, sfreq_hz=260.0)
     assert abs(peak.freq_hz - 0.737) <= peak.resolution_hz / 2 <= peak.uncertainty_hz
     assert peak.clear and peak.half_power_width_hz < 3 * peak.resolution_hz
+
+
+@pytest.mark.parametrize("shape", [(1,), (2,), (9,), (4, 300), (2, 3, 17)])
+def test_detrend_is_scipys_linear_detrend(shape):
+    from scipy import signal
+
+    from fieldtest.core.dsp import detrend
+
+    x = np.random.default_rng(3).standard_normal(shape) * 100 + np.linspace(0, 50, shape[-1]) + 7
+    np.testing.assert_allclose(detrend(x), signal.detrend(x, type="linear"), rtol=0, atol=1e-10)

@@ -70,8 +70,19 @@ def lowpass(x: np.ndarray, *, sfreq_hz: float, cutoff_hz: float, order: int = 4)
 
 
 def detrend(x: np.ndarray) -> np.ndarray:
-    """Remove the mean and linear trend (a new array)."""
-    return sp_signal.detrend(np.asarray(x, dtype=float), type="linear")
+    """Remove the mean and linear trend along the last axis (a new array).
+
+    The least-squares line has a closed form on equally spaced samples: with ``t`` centred,
+    the mean and the slope ``Σ t·x / Σ t²`` are uncorrelated. This is scipy's
+    ``detrend(type="linear")`` to rounding, at half its cost (scipy solves a least-squares
+    problem); Welch segments are detrended with it too.
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.shape[-1]
+    t = np.arange(n) - (n - 1) / 2.0
+    tt = float(t @ t)
+    slope = (x @ t) / tt if tt > 0 else np.zeros(x.shape[:-1])
+    return x - x.mean(axis=-1, keepdims=True) - np.asarray(slope)[..., None] * t
 
 
 @dataclass(frozen=True)
@@ -113,7 +124,7 @@ def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spe
     x = np.asarray(x, dtype=float)
     nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
     nfft = sp_fft.next_fast_len(nperseg, real=True)
-    f, p = sp_signal.welch(x, fs=sfreq_hz, nperseg=nperseg, nfft=nfft, detrend="linear")
+    f, p = sp_signal.welch(x, fs=sfreq_hz, nperseg=nperseg, nfft=nfft, detrend=detrend)
     return Spectrum(f, p)
 
 

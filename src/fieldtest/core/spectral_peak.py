@@ -31,6 +31,7 @@ from scipy import optimize
 from scipy import signal as sp_signal
 from scipy import stats
 
+from fieldtest.core.dsp import detrend
 from fieldtest.errors import SignalError
 
 
@@ -66,7 +67,7 @@ def segment_psds(x: np.ndarray, *, sfreq_hz: float, segment_s: float) -> tuple[n
     nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
     nfft = sp_fft.next_fast_len(nperseg, real=True)
     f, _, S = sp_signal.spectrogram(x, fs=sfreq_hz, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
-                                    nfft=nfft, detrend="linear", scaling="density", mode="psd")
+                                    nfft=nfft, detrend=detrend, scaling="density", mode="psd")
     return f, S.T
 
 
