@@ -59,12 +59,15 @@ def channel_problems_blocks(signal: str, blocks: Callable[[], Iterable[np.ndarra
         return [f"{signal} is flat at {lo:g} for the whole record (a dead sensor?)"], []
     if dynamic:
         for value, side in ((hi, "maximum"), (lo, "minimum")):
-            n, longest, run = 0, 0, 0  # run: the stretch at the value still open at the end of the last block
+            # value is the extreme itself, so equality is exact; the runs are only looked at when
+            # enough samples sit there, which a healthy channel's extremes never do
+            n = sum(int(np.count_nonzero(x == value)) for x in blocks())
+            if n < max(min_clip_run, min_clip_fraction * size):
+                continue
+            longest, run = 0, 0  # run: the stretch at the value still open at the end of the last block
             for x in blocks():
-                at = x == value  # value is the extreme itself, so equality is exact
-                n += int(np.count_nonzero(at))
-                longest, run = _runs(at, longest, run)
-            if n < max(min_clip_run, min_clip_fraction * size) or longest < min_clip_run:
+                longest, run = _runs(x == value, longest, run)
+            if longest < min_clip_run:
                 continue
             out.append(f"{signal} sits at its {side} {value:g} in {n} samples ({n / size:.1%}), "
                        f"in runs of up to {longest}: clipped (saturated) at the sensor's range?")
