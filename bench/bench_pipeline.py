@@ -29,8 +29,6 @@ from _timing import median_time  # noqa: E402
 import numpy as np
 
 
-
-
 def main() -> None:
     import polars as pl
     from scipy import fft as sp_fft

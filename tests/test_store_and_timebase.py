@@ -179,7 +179,7 @@ def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_pat
 def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
     import pyarrow as pa
 
-    from fieldtest.io.store import arrow_table, column_array
+    from fieldtest.io.arrow import arrow_table, column_array
 
     ours, theirs = arrow_table({"x": values}), pa.table({"x": values})
     assert ours.schema == theirs.schema and ours.column("x").null_count == theirs.column("x").null_count == 0

@@ -81,7 +81,9 @@ def detrend(x: np.ndarray) -> np.ndarray:
     n = x.shape[-1]
     t = np.arange(n) - (n - 1) / 2.0
     tt = float(t @ t)
-    slope = (x @ t) / tt if tt > 0 else np.zeros(x.shape[:-1])
+    # NumPy's own sum, not BLAS: a threaded BLAS sums in an order that depends on its threads,
+    # and a run must give the same numbers in a pool worker as in the main process
+    slope = (x * t).sum(axis=-1) / tt if tt > 0 else np.zeros(x.shape[:-1])
     return x - x.mean(axis=-1, keepdims=True) - np.asarray(slope)[..., None] * t
 
 

@@ -91,8 +91,8 @@ class HacSums:
     their partners lie in the chunk or in the last L rows of the chunks before, which are
     carried. The lagged products of every ordered pair of columns come from one FFT per
     column of the chunk and of the chunk with its carried rows, so a chunk costs ``2k`` FFTs
-    and ``k`` inverse ones of k columns each, and the memory is that of a chunk: an hour at 260 Hz takes
-    hundreds of lags.
+    and ``k`` inverse ones of ``k`` columns each, and the memory is that of a chunk: an hour
+    at 260 Hz takes hundreds of lags.
     """
 
     def __init__(self, k: int, maxlags: int) -> None:

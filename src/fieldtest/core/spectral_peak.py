@@ -14,11 +14,12 @@ The second step matters on field data: wind puts a background under the roll mod
 rises toward 0 Hz, and the highest bin of the sum sits below the mode's peak (by 0.008 Hz
 on average, and by up to 0.07 Hz, for a 0.48 Hz mode at 10 % damping under wind-coloured
 forcing on 180 s records). Where the fit fails, or its frequency or damping lands on the
-bounds, the peak falls back to a parabola through the log spectrum at the highest bin. Its
-uncertainty comes from the delete-a-group jackknife of the whole estimate over the segments
-(Thomson and Chave 1991; at most 20 groups of consecutive segments), with a t quantile. The half-power width says how sharp the resonance is. A
-peak at the band's edge, or one that rises less than a factor of two above the band's
-median, is flagged.
+bounds, or the band's highest value is at its edge, the peak falls back to a parabola
+through the log spectrum at the highest bin. Its uncertainty comes from the
+delete-a-group jackknife of the whole estimate over the segments (Thomson and Chave 1991;
+at most 20 groups of consecutive segments), with a t quantile. The half-power width says
+how sharp the resonance is. A peak at the band's edge, or one that rises less than a
+factor of two above the band's median, is flagged.
 """
 
 from __future__ import annotations
@@ -27,9 +28,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy import fft as sp_fft
-from scipy import optimize
+from scipy import optimize, stats
 from scipy import signal as sp_signal
-from scipy import stats
 
 from fieldtest.core.dsp import detrend
 from fieldtest.errors import SignalError
@@ -120,7 +120,7 @@ class _Resonance:
         return np.array([np.log(pk) + np.log((2 * zeta * self.fk**2) ** 2), self.fk, zeta, np.log(base / 2), 2.0])
 
     def fit(self, p: np.ndarray, theta0: np.ndarray) -> tuple[float, float, np.ndarray] | None:
-        """The resonance's peak frequency, its damping ratio and the parameters; None when the fit is not to be trusted."""
+        """The resonance's peak frequency, its damping ratio and parameters; None when the fit is not to be trusted."""
         if self.b - self.a + 1 < 7 or not np.all(p[self.a: self.b + 1] > 0):
             return None
         log_p = np.log(p[self.a: self.b + 1])

@@ -21,17 +21,8 @@ from typing import Any
 import numpy as np
 
 from fieldtest.errors import StageError
-from fieldtest.io.store import (
-    HELD,
-    META_KEY,
-    arrow_table,
-    as_read,
-    atomic_path,
-    column_array,
-    dumps_json,
-    read_table_meta,
-    write_table,
-)
+from fieldtest.io.arrow import arrow_table, column_array
+from fieldtest.io.store import HELD, META_KEY, as_read, atomic_path, dumps_json, read_table_meta, write_table
 
 #: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
 #: block read touches little more than it needs.
@@ -138,7 +129,6 @@ class TableWriter:
         self._append(first)
 
     def _append(self, cols: dict[str, np.ndarray]) -> None:
-
         table = arrow_table(cols)
         self._writer.write_table(table, row_group_size=ROW_GROUP)
         if self._held is not None:

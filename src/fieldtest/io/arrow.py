@@ -1,0 +1,58 @@
+"""NumPy arrays to Arrow tables and back, without the pandas import that pyarrow's own calls make.
+
+``pa.table`` and ``to_numpy`` import pandas on the way (a quarter to a third of a second,
+once per process), although fieldtest's tables hold nothing but numbers and booleans.
+These go through Arrow buffers and DLPack instead, with the same results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+
+def arrow_table(columns: Mapping[str, np.ndarray]):
+    """Equal-length NumPy arrays as a pyarrow Table, without copying numbers.
+
+    ``pa.table`` does the same, but it imports pandas on the way (a third of a second, once
+    per process). Numbers become Arrow arrays over the same memory; booleans are packed
+    into bits, as Arrow stores them; anything else is left to ``pa.array``.
+    """
+    import pyarrow as pa
+
+    arrays = []
+    for values in columns.values():
+        a = np.ascontiguousarray(values)
+        if a.dtype == bool:
+            bits = pa.py_buffer(np.packbits(a, bitorder="little"))
+            arrays.append(pa.Array.from_buffers(pa.bool_(), a.size, [None, bits]))
+        elif a.dtype.kind in "fiu" and a.ndim == 1 and a.dtype.isnative:
+            arrays.append(pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)]))
+        else:
+            arrays.append(pa.array(a))
+    return pa.Table.from_arrays(arrays, names=list(columns))
+
+
+def column_array(column) -> np.ndarray:
+    """A pyarrow column as NumPy gives it: a view of one chunk of numbers without nulls, else a copy.
+
+    ``ChunkedArray.to_numpy`` does the same, but its converter imports pandas (a third of a
+    second, once per process) even for plain floats; DLPack does not. Booleans, which Arrow
+    packs into bits, go through a cast to bytes. Anything else (nulls, strings, time stamps)
+    is left to ``to_numpy``.
+    """
+    import pyarrow as pa
+
+    chunks = column.chunks
+    kind = column.type
+    if not chunks or column.null_count or not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
+                                               or pa.types.is_boolean(kind)):
+        return column.to_numpy()
+    if pa.types.is_boolean(kind):
+        import pyarrow.compute as pc
+
+        return np.concatenate([np.from_dlpack(pc.cast(c, pa.uint8())).view(bool) for c in chunks])
+    if len(chunks) == 1:
+        return np.from_dlpack(chunks[0])
+    return np.concatenate([np.from_dlpack(c) for c in chunks])
