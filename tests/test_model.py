@@ -275,6 +275,7 @@ def test_predict_warns_on_disagreeing_coefficients_and_strict_refuses(sim_campai
     result = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(coefficients),
                                       "--out", str(tmp_path / "o")])
     assert result.exit_code == 0, result.output
+    assert "fieldtest predict: warning: the coefficients come from calibration runs that disagree" in result.output
     warnings = json.loads((tmp_path / "o" / "R1" / "results.json").read_text())["warnings"]
     assert any("calibration runs that disagree on C_per_deg (p = 0.003, I² = 85%)" in w for w in warnings), warnings
     strict = CliRunner().invoke(cli, ["predict", str(run), "--coefficients", str(coefficients),

@@ -90,10 +90,13 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
     """
     from fieldtest.runner.outlock import out_lock
     from fieldtest.runner.run import check_out_dir, load_coefficients, predict_campaign
+    from fieldtest.stages.predict import disagreement
 
     with usage_errors():
         check_out_dir(raw, out)
         doc = load_coefficients(coefficients_file, strict=strict)  # before anything is written
+    if why := disagreement(doc):  # every run's results.json carries it too
+        click.echo(f"fieldtest predict: warning: {why}", err=True)
     with out_lock(out, wait=wait), usage_errors():
         outcomes = predict_campaign(raw, out, coefficients=doc, warning_level=warning_level, limit=limit,
                                     memory_mb=memory_mb)
