@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from html import unescape
 from html.parser import HTMLParser
 
 import pytest
@@ -56,6 +57,20 @@ def test_run_report_has_every_section_and_the_key_numbers(run_report):
     assert _num(results["sync"]["offset_s"], 7) in text
     assert text.count("<svg") == 0  # figures inline: SVG as markup, the dense scatter as an embedded PNG
     assert html.count("<svg") >= 5 and html.count('src="data:image/png;base64,') == 1
+
+
+def test_the_spectra_table_gives_each_dominant_frequencys_uncertainty_width_and_flag(run_report):
+    _, results, html = run_report
+    section = html[html.index('id="spectra"'):html.index('id="fit"')]
+    for header in ("± 95 % (Hz)", "half-power width (Hz)", "damping ζ", "peak"):
+        assert f"<th>{header}</th>" in section, header
+    for name, s in results["spectra"].items():
+        row = re.search(rf"<tr><td>{re.escape(name)}</td>(.*?)</tr>", section, re.S).group(1)
+        cells = [unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)]
+        flag = "at the band's edge" if s["at_band_edge"] else ("clear" if s["clear_peak"] else "no clear peak")
+        assert cells[:6] == [_num(s["dominant_hz"], 4), _num(s["uncertainty_hz"], 2),
+                             _num(s["half_power_width_hz"], 3), _num(s["damping_ratio"], 2),
+                             _num(s["amplitude"], 3), flag], name
 
 
 def test_reports_are_self_contained(sim_campaign):

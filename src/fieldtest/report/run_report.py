@@ -104,17 +104,31 @@ def _spectra_section(r: dict, figs: dict) -> Section:
         for name, s in r["spectra"].items():
             if s:
                 rows.append(cells(name, *numeric(
-                    num(s["dominant_hz"], 4), num(s["amplitude"], 3), num(s["resolution_hz"], 3)),
+                    num(s["dominant_hz"], 4), num(s.get("uncertainty_hz"), 2), num(s.get("half_power_width_hz"), 3),
+                    num(s.get("damping_ratio"), 2), num(s["amplitude"], 3)), _peak_flag(s),
                     ", ".join(num(p["freq_hz"], 3) for p in s["next_peaks"])))
             else:
-                rows.append([Cell(name), Cell("no peak in the band", span=4)])
-        blocks.append(Table(rows, ["signal", "dominant (Hz)", "amplitude", "resolution (Hz)", "next peaks (Hz)"]))
+                rows.append([Cell(name), Cell("no peak in the band", span=7)])
+        blocks.append(Table(rows, ["signal", "dominant (Hz)", "± 95 % (Hz)", "half-power width (Hz)", "damping ζ",
+                                   "amplitude", "peak", "next peaks (Hz)"]))
+        bins = {num(s["resolution_hz"], 3) for s in r["spectra"].values() if s and s.get("resolution_hz")}
+        blocks.append(Paragraph(
+            "Dominant frequency: the peak of a resonance fitted to the Welch spectrum (docs/signal.md), with the 95 % "
+            "half-width of its jackknife interval; ζ is the fitted damping ratio (– where the highest bin was used). "
+            f"Welch bin width {', '.join(sorted(bins))} Hz; the bin width is not the accuracy.", note=True))
     methods = {s.get("amplitude_spectrum") for s in (r.get("spectra") or {}).values() if s}
     what = next(iter(methods)) if len(methods) == 1 else "whole record"
     source = "" if what == "whole record" else f" A long record: each spectrum is the {what}."
     blocks.append(figure_or_note(figs["spectra"], "Single-sided amplitude spectra (Hann window, mean and trend "
                                  f"removed); dotted: the dominant frequency.{source}"))
     return Section("spectra", "Spectra", blocks)
+
+
+def _peak_flag(s: dict) -> str:
+    """How far a dominant frequency can be read as a mode's: at the band's edge, no clear peak, or clear."""
+    if s.get("at_band_edge"):
+        return "at the band's edge"
+    return "clear" if s.get("clear_peak") else "no clear peak"
 
 
 def _fit_section(r: dict, models: list[str], figs: dict) -> Section:
