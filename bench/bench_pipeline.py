@@ -23,10 +23,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).parent))
 from _timing import median_time  # noqa: E402
-
-import numpy as np
 
 
 def main() -> None:

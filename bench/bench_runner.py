@@ -9,23 +9,20 @@ the median of REPEATS. The machine is shared, so read ratios, not seconds.
 from __future__ import annotations
 
 import argparse
-import sys
-import shutil
-import tempfile
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_time  # noqa: E402
-
 import os
+import shutil
 import statistics
 import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 from fieldtest.runner.simulate import simulate_to
 from fieldtest.sim.scenario import Scenario
 
-
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_time  # noqa: E402
 
 
 def main() -> None:
