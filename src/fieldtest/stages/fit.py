@@ -65,23 +65,18 @@ def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: f
     """
     overlap = int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else 0
     wanted = [c for c in FITTED if c in reader.columns]
-    # the decimated rows are kept after the first whole pass when they are no more than a
-    # block: each fit passes over them five times
+    # the decimated rows are read once and kept when they are no more than a block: each fit
+    # passes over them five times
     keep = reader.n_rows // step <= block
     kept: list[dict[str, np.ndarray]] | None = None
 
     def chunks():
         nonlocal kept
-        if kept is not None:
-            yield from kept
-            return
-        seen = []
-        for chunk in read():
-            if keep:
-                seen.append(chunk)
-            yield chunk
-        if keep:
-            kept = seen
+        if not keep:
+            return read()
+        if kept is None:
+            kept = list(read())
+        return iter(kept)
 
     def read():
         for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
