@@ -23,11 +23,37 @@ COLORS = {"D": "#1f3b73", "roll": "#b5441b", "lateral": "#2a7f62", "D3": "#e08a0
           "D1": "#4aa3c9", "limit": "#c0392b", "QP": "#6b6b6b"}
 
 
-def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = False):
+#: Margins of the fixed layout, in inches: room for a y label with tick labels of up to six
+#: characters on the left, for half of a five-digit time tick at the right (a day in seconds),
+#: for the x label with its tick labels at the bottom, for a panel title
+#: at the top; and the gaps between panels. Run figures keep to numeric ticks, whose width this
+#: bounds, so they are laid out once here rather than measured by a layout engine on every draw.
+MARGINS_IN = {"left": 0.72, "right": 0.25, "top": 0.28, "bottom": 0.46, "hgap": 0.5, "wgap": 0.62}
+
+
+def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = False, *, fixed: bool = True,
+            **margins: float):
+    """A figure of ``nrows`` × ``ncols`` panels, the full report width.
+
+    ``fixed``: laid out with :data:`MARGINS_IN` (any of them overridden by ``margins``), for
+    panels with numeric ticks. Figures whose tick labels are names of any length (run ids)
+    use matplotlib's constrained layout instead, which measures them, at about twice the cost.
+    """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
-    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    if fixed:
+        m = {**MARGINS_IN, **margins}
+        hgap = 0.18 if sharex else m["hgap"]  # shared x: only the bottom panel has tick labels
+        inner_w = (WIDTH_IN - m["left"] - m["right"] - (ncols - 1) * m["wgap"]) / ncols
+        inner_h = (height_in - m["top"] - m["bottom"] - (nrows - 1) * hgap) / nrows
+        grid = {"left": m["left"] / WIDTH_IN, "right": 1 - m["right"] / WIDTH_IN,
+                "bottom": m["bottom"] / height_in, "top": 1 - m["top"] / height_in,
+                "wspace": m["wgap"] / inner_w, "hspace": hgap / inner_h}
+        fig = Figure(figsize=(WIDTH_IN, height_in))
+        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid)
+    else:
+        fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
+        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3, linewidth=0.5)
         ax.tick_params(labelsize=8)
@@ -185,7 +211,7 @@ def scatter_and_residuals(D: np.ndarray, D3: np.ndarray, residual: tuple[np.ndar
 
 def cerr_bars(peaks: list[dict], models: list[str]) -> Image:
     """CerrD of each model at each peak (Fig. 19)."""
-    fig, axes = _figure(2.4)
+    fig, axes = _figure(2.4, bottom=0.62)  # two-line peak labels
     ax = axes[0, 0]
     width = 0.8 / max(1, len(models))
     x = np.arange(len(peaks))
@@ -203,7 +229,7 @@ def campaign_coefficients(rows: list[dict], pooled: dict | None) -> Image:
     """Each run's C and E with its 95 % interval, and the pooled value as a band."""
     from matplotlib.ticker import MaxNLocator
 
-    fig, axes = _figure(2.6, 1, 2)
+    fig, axes = _figure(2.6, 1, 2, fixed=False)  # run ids of any length
     for ax, key, label in ((axes[0, 0], "C_per_deg", "C (1/deg)"), (axes[0, 1], "E_per_m", "E (1/m)")):
         names, est, lo, hi = [], [], [], []
         for r in rows:
