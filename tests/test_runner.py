@@ -186,6 +186,36 @@ def test_parallel_jobs_and_a_worker_failure(campaign):
     assert outcome["R2"]["status"] == "failed" and "no data rows" in outcome["R2"]["errors"][0]["message"]
 
 
+_MAIN_IMPORTS = """
+import atexit, json, sys
+atexit.register(lambda: print(json.dumps({m: m in sys.modules for m in ("scipy", "matplotlib", "polars", "pint")}),
+                              file=sys.stderr))
+from fieldtest.cli.main import main
+sys.argv = ["fieldtest", *sys.argv[1:]]
+main()
+"""
+
+
+def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_jobs_1_writes(campaign, tmp_path):
+    """The main process of --jobs 2 hands out runs and the campaign step: it imports none of the
+    libraries the stages use, and the campaign files come out as --jobs 1 writes them."""
+    raw, _ = campaign
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert CliRunner().invoke(cli, ["run", str(raw), "--out", str(one), *NO_PDF, "--jobs", "1"]).exit_code == 0
+    done = subprocess.run([sys.executable, "-c", _MAIN_IMPORTS, "run", str(raw), "--out", str(two), *NO_PDF,
+                           "--jobs", "2", "--json"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stderr.strip().splitlines()[-1]) == dict.fromkeys(("scipy", "matplotlib", "polars",
+                                                                              "pint"), False)
+    for name in ("campaign.json", "coefficients.json"):
+        a, b = (json.loads((d / name).read_text()) for d in (one, two))
+        for doc in (a, b):
+            doc.pop("generated", None)
+            doc.get("provenance", {}).pop("generated", None)
+        assert a == b, name
+    assert (two / "campaign.html").is_file()
+
+
 @pytest.mark.slow
 def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
     pytest.importorskip("distributed")

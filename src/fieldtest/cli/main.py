@@ -96,7 +96,7 @@ def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json
                 wait: bool = False) -> None:
     from fieldtest.cli.progress import Reporter
     from fieldtest.runner.outlock import out_lock
-    from fieldtest.runner.registry import STAGES
+    from fieldtest.runner.registry import STAGE_NAMES
     from fieldtest.runner.run import campaign_runs, check_out_dir, process_campaign
 
     with usage_errors():
@@ -104,7 +104,7 @@ def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json
         params = _params(config, overrides, raw)
         n_runs = len(campaign_runs(raw))
     with out_lock(out, wait=wait):  # one writer per output folder
-        reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGES), verbose=verbose, quiet=as_json)
+        reporter = Reporter(out, n_runs=n_runs, n_stages=len(stages or STAGE_NAMES), verbose=verbose, quiet=as_json)
         outcomes = []
         try:
             with usage_errors():

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fieldtest.core.signals import SOURCES, required_signals, signals_for
-from fieldtest.errors import ConfigError
+from fieldtest.errors import ConfigError, IngestError
 from fieldtest.io.suggest import did_you_mean
 
 RUN_FILE = "run.toml"
@@ -270,3 +270,12 @@ def find_run_dirs(raw: Path) -> list[Path]:
 def campaign_folder(raw: Path) -> Path:
     """The campaign folder of ``raw``: ``raw`` itself, or its parent when ``raw`` is a run folder."""
     return raw.parent if (raw / RUN_FILE).is_file() else raw
+
+
+def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
+    """The source file's path, which must stay inside the run folder (symlinks resolved)."""
+    path = (run_dir / spec.file).resolve()
+    if not path.is_relative_to(run_dir.resolve()):
+        raise IngestError("file lies outside the run folder; 'file' must name a file inside it",
+                          file=spec.file, source=source)
+    return path

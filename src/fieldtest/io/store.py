@@ -36,14 +36,15 @@ def _file_mode() -> int:
 _MODE = _file_mode()
 
 
-def remove_temporaries(folder: Path) -> list[Path]:
-    """Remove, under ``folder``, the temporary files of writes that were killed; return them.
+def remove_temporaries(folder: Path, *, recursive: bool = True) -> list[Path]:
+    """Remove, under ``folder`` (or in it alone), the temporary files of writes that were killed; return them.
 
     Only for a folder no live process is writing into (its writers were stopped, and the
     output lock is held).
     """
     removed = []
-    for tmp in folder.rglob(".*.*.tmp*"):  # the names atomic_path gives its temporary files
+    pattern = ".*.*.tmp*"  # the names atomic_path gives its temporary files
+    for tmp in folder.rglob(pattern) if recursive else folder.glob(pattern):
         if tmp.is_file():
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()

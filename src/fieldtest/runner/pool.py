@@ -3,9 +3,11 @@
 Pool workers are *spawned* (a fresh interpreter each), not forked: polars and pyarrow run
 thread pools, and a forked child can inherit a lock one of their threads held. Each worker
 imports the stages once, at its first run, and then serves run after run, so the imports
-are paid once per worker, not per run. (A forkserver that imports once and forks every
-worker was measured: 1.45× instead of 1.30× for ``--jobs 2`` on 8 one-minute runs, but its
-workers cannot see the parent die, because the forkserver outlives it; not worth that.)
+are paid once per worker, not per run. The parent imports none of them (the registry loads
+the stage modules on first use), and the campaign step after the runs goes to a worker too.
+(A forkserver that imports once and forks every worker was measured: 1.45× instead of 1.30×
+for ``--jobs 2`` on 8 one-minute runs, but its workers cannot see the parent die, because
+the forkserver outlives it; not worth that.)
 
 Each worker watches its parent and exits as soon as the parent is gone, however it died.
 """

@@ -15,14 +15,12 @@ from pathlib import Path
 
 from fieldtest.errors import CalibrationError, ConfigError, FieldtestError
 from fieldtest.io.results import build_results
-from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of
+from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, load_run_config, run_id_of, source_path
 from fieldtest.io.store import HELD, RunStore, dumps_json, remove_temporaries, write_bytes, write_json
 from fieldtest.io.vehicles import search_path
-from fieldtest.runner import pool
+from fieldtest.runner import pool, registry
 from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
-from fieldtest.runner.registry import PREDICT_STAGES, STAGES
 from fieldtest.stages.base import RunContext, Stage
-from fieldtest.stages.ingest import source_path
 from fieldtest.stages.params import Params, PipelineParams, PredictParams, PredictPipelineParams
 from fieldtest.stages.vehicle import run_vehicle
 
@@ -115,11 +113,12 @@ def _decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[st
     return reason, inputs, prints
 
 
-def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline: tuple[Stage, ...] = STAGES,
+def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline: tuple[Stage, ...] | None = None,
              force: bool = False, force_from: str | None = None) -> tuple[str, list[tuple[str, str | None]]]:
     """What :func:`process_run` would do, without doing it: each stage and why it would run
     (``None``: it would be skipped)."""
     params = params or Params()
+    pipeline = registry.STAGES if pipeline is None else pipeline
     try:
         config = load_run_config(run_dir)
     except FieldtestError as exc:
@@ -158,12 +157,13 @@ def process_run(
     params: Params | PredictPipelineParams | None = None,
     vehicles_dirs: tuple[Path, ...] = (),
     campaign_dir: Path | None = None,
-    pipeline: tuple[Stage, ...] = STAGES,
+    pipeline: tuple[Stage, ...] | None = None,
     force: bool = False,
     force_from: str | None = None,
     progress: Progress | None = None,
 ) -> RunOutcome:
-    """Run ``stages`` (default: all of ``pipeline``) for ``run_dir`` and write its results.json.
+    """Run ``stages`` (default: all of ``pipeline``, by default the calibration stages) for ``run_dir`` and
+    write its results.json.
 
     Vehicles are looked up in ``vehicles_dirs``, then in the ``vehicles/`` folder of
     ``campaign_dir`` (default: the folder that holds the run folder), then in the folders of
@@ -174,6 +174,7 @@ def process_run(
     for a problem with the run: it goes into results.json and the run's status is ``failed``.
     """
     params = params or Params()
+    pipeline = registry.STAGES if pipeline is None else pipeline
     wanted = stages or tuple(s.name for s in pipeline)
     forced_from = _forced_from(pipeline, force_from)
     t0 = time.perf_counter()
@@ -331,13 +332,19 @@ def _run_id_or_folder(run_dir: Path) -> str:
         return run_dir.name
 
 
-def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict) -> list[Path]:
-    """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed."""
+def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict,
+             then: tuple | None = None) -> tuple[list[Path], bool]:
+    """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed.
+
+    ``then``, ``(function, *args)``, is run in the same pool once every run is done and none
+    was lost: a worker has the libraries it needs imported already. Returns the lost runs and
+    whether ``then`` ran there (if it raised, the caller runs it itself and sees the error).
+    """
     from concurrent.futures.process import BrokenProcessPool
 
     lost = []
     executor, close = pool.executor(jobs, scheduler)
-    interrupted = False
+    interrupted, then_ran = False, False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
         for fut in as_completed(futures):
@@ -351,6 +358,12 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
                 outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
                                      [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
             finish(str(run_dir), outcome)
+        if then is not None and not lost:
+            try:
+                executor.submit(*then).result()
+                then_ran = True
+            except Exception:  # the caller runs it again in its own process, where its error is reported
+                pass
     except BaseException:
         interrupted = True
         raise
@@ -361,9 +374,18 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
             # still held, so nothing else writes there
             for run_dir in todo:
                 remove_temporaries(out / _run_id_or_folder(run_dir))
+            if then is not None:  # and those of the campaign step's files
+                remove_temporaries(out, recursive=False)
         else:
             close()
-    return sorted(lost)
+    return sorted(lost), then_ran
+
+
+def _finish_campaign(out: Path, run_ids: list[str], params: Params, force: bool) -> None:
+    """The campaign step, imported where it runs (a pool worker has its libraries loaded)."""
+    from fieldtest.runner.campaign import finish_campaign
+
+    finish_campaign(out, run_ids, params=params, force=force)
 
 
 def _add_warning(out: Path, outcome: RunOutcome, text: str) -> None:
@@ -381,7 +403,8 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
     is failed without being processed, and nothing of it is written. With ``jobs`` > 1 the
     runs go to a process pool, with ``scheduler`` to a Dask cluster; a run that crashes its
     worker comes back as a failed run. With ``campaign``, ``OUT/campaign.json``,
-    ``OUT/coefficients.json`` and the campaign report are written from the runs' results.
+    ``OUT/coefficients.json`` and the campaign report are written from the runs' results
+    (in one of the pool's workers, when there is a local pool and no run was lost).
     """
     check_out_dir(raw, out)
     kwargs.setdefault("campaign_dir", campaign_folder(raw))
@@ -408,16 +431,20 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
         if on_done:
             on_done(outcome)
 
+    # the campaign step goes to a local pool's workers too: the libraries it needs are loaded there
+    then = (_finish_campaign, out, list(seen), kwargs.get("params") or Params(), kwargs.get("force", False))
+    campaign_done = False
     if jobs <= 1 and scheduler is None:
         for run_dir in todo:
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
-        lost = _in_pool(todo, out, jobs, scheduler, finish, kwargs)
+        lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
+                                       then=None if not campaign or scheduler else then)
         # A worker that dies breaks the pool, and every run it still held fails with it. Each of
         # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
         # again fails by itself and takes no other run with it.
         for run_dir in lost:
-            again = _in_pool([run_dir], out, 1, None, finish, kwargs)
+            again, _ = _in_pool([run_dir], out, 1, None, finish, kwargs)
             if again:
                 finish(str(run_dir), RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed", [
                     {"stage": "worker", "message": "its worker process died twice (killed, or out of memory?)"}]))
@@ -425,11 +452,8 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
                 _add_warning(out, outcomes[str(run_dir)], "re-run once in a fresh worker: a worker of the "
                                                          "process pool died while this run was queued or running")
     result = [outcomes[k] for k in order]
-    if campaign:
-        from fieldtest.runner.campaign import finish_campaign
-
-        finish_campaign(out, [o.run_id for o in result if o.run_dir in map(str, seen.values())],
-                        params=kwargs.get("params") or Params(), force=kwargs.get("force", False))
+    if campaign and not campaign_done:
+        _finish_campaign(*then[1:])
     return result
 
 
@@ -462,5 +486,5 @@ def predict_campaign(raw: Path, out: Path, *, coefficients: dict, warning_level:
     doc = coefficients
     params = PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
                                    predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
-    return process_campaign(raw, out, campaign=False, params=params, pipeline=PREDICT_STAGES, **kwargs)
+    return process_campaign(raw, out, campaign=False, params=params, pipeline=registry.PREDICT_STAGES, **kwargs)
 

@@ -18,22 +18,13 @@ from fieldtest.errors import IngestError
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
-from fieldtest.io.runconfig import SourceSpec
+from fieldtest.io.runconfig import SourceSpec, source_path
 from fieldtest.io.store import META_KEY, dumps_json, sha256_file, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
 
 NAME, VERSION = "ingest", 5
-
-
-def source_path(run_dir: Path, spec: SourceSpec, source: str) -> Path:
-    """The source file's path, which must stay inside the run folder (symlinks resolved)."""
-    path = (run_dir / spec.file).resolve()
-    if not path.is_relative_to(run_dir.resolve()):
-        raise IngestError("file lies outside the run folder; 'file' must name a file inside it",
-                          file=spec.file, source=source)
-    return path
 
 
 def _wanted(ctx: RunContext, source: str) -> list[Wanted]:
