@@ -3,7 +3,9 @@
 Run with ``make bench-runner``. Uses an 8-run simulated campaign (60 s runs at 260 Hz). Each
 timing is the whole ``fieldtest run`` command in a fresh process, as a user starts it
 (imports and pool start-up included); --jobs 1 and --jobs 2 alternate, and each figure is
-the median of REPEATS. The machine is shared, so read ratios, not seconds.
+the median of REPEATS. The machine is shared, so read ratios, not seconds. With --capacity,
+each round also runs two --jobs 1 commands at once (into two folders): 2 × (--jobs 1) / (the
+pair) is what the machine gives two processes, the ceiling of any --jobs 2 speed-up.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def main() -> None:
     parser.add_argument("--duration-s", type=float, default=60.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--pdf", action="store_true", help="include the PDF reports")
+    parser.add_argument("--capacity", action="store_true",
+                        help="also time two --jobs 1 commands at once: the most --jobs 2 can gain on this machine")
     args = parser.parse_args()
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent / "src")}
     with tempfile.TemporaryDirectory() as tmp:
@@ -49,16 +53,38 @@ def main() -> None:
             subprocess.run(cmd, env=env, check=True, capture_output=True)
             return time.perf_counter() - t
 
-        times: dict[int, list[float]] = {1: [], 2: []}
+        def pair() -> float:
+            """Two cold --jobs 1 commands at once, into two folders: what the machine gives two processes."""
+            procs, t = [], time.perf_counter()
+            for k in (1, 2):
+                shutil.rmtree(root / f"pair{k}", ignore_errors=True)
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "fieldtest", "run", str(root / "raw"), "--out", str(root / f"pair{k}"),
+                     "--json", *([] if args.pdf else ["--set", "report.pdf=false"])],
+                    env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            for p in procs:
+                if p.wait():
+                    raise SystemExit("a --jobs 1 command of the pair failed")
+            return time.perf_counter() - t
+
+        times: dict[int | str, list[float]] = {1: [], 2: [], "pair": []}
         for _ in range(args.repeats):
             for jobs in (1, 2):
                 times[jobs].append(command(jobs))
+            if args.capacity:
+                times["pair"].append(pair())
         warm = median_time(lambda: command(1, cold=False), args.repeats)
     t1, t2 = statistics.median(times[1]), statistics.median(times[2])
     print(f"{args.runs} runs of {args.duration_s:g} s, reports {'with' if args.pdf else 'without'} PDF, "
           f"median of {args.repeats}")
     print(f"cold run, --jobs 1     {t1:8.2f} s   ({min(times[1]):.2f}–{max(times[1]):.2f})")
     print(f"cold run, --jobs 2     {t2:8.2f} s   ({min(times[2]):.2f}–{max(times[2]):.2f})   speed-up {t1 / t2:.2f}x")
+    if times["pair"]:
+        # two independent commands share nothing but the machine: twice the work in this time
+        # is the most any --jobs 2 can get from it
+        tp = statistics.median(times["pair"])
+        print(f"two --jobs 1 at once   {tp:8.2f} s   ({min(times['pair']):.2f}–{max(times['pair']):.2f})   "
+              f"the machine's ceiling for two processes {2 * t1 / tp:.2f}x")
     print(f"warm re-run, unchanged {warm:8.2f} s   {warm / t1:.1%} of the cold run")
 
 
