@@ -25,9 +25,9 @@ COLORS = {"D": "#1f3b73", "roll": "#b5441b", "lateral": "#2a7f62", "D3": "#e08a0
 
 #: Margins of the fixed layout, in inches: room for a y label with tick labels of up to six
 #: characters on the left, for half of a five-digit time tick at the right (a day in seconds),
-#: for the x label with its tick labels at the bottom, for a panel title
-#: at the top; and the gaps between panels. Run figures keep to numeric ticks, whose width this
-#: bounds, so they are laid out once here rather than measured by a layout engine on every draw.
+#: for the x label with its tick labels at the bottom and for a panel title at the top; and
+#: the gaps between panels. Run figures keep to numeric ticks, whose width this bounds, so
+#: they are laid out once here rather than measured by a layout engine on every draw.
 MARGINS_IN = {"left": 0.72, "right": 0.25, "top": 0.28, "bottom": 0.46, "hgap": 0.5, "wgap": 0.62}
 
 
