@@ -44,13 +44,15 @@ def main() -> None:
                                  artefacts={"pulse": True}), root / "raw", fmt="csv")
         out = root / "out"
 
+        def fieldtest_run(into: Path, jobs: int) -> list[str]:
+            return [sys.executable, "-m", "fieldtest", "run", str(root / "raw"), "--out", str(into), "--jobs",
+                    str(jobs), "--json", *([] if args.pdf else ["--set", "report.pdf=false"])]
+
         def command(jobs: int, *, cold: bool = True) -> float:
             if cold:
                 shutil.rmtree(out, ignore_errors=True)
-            cmd = [sys.executable, "-m", "fieldtest", "run", str(root / "raw"), "--out", str(out), "--jobs", str(jobs),
-                   "--json", *([] if args.pdf else ["--set", "report.pdf=false"])]
             t = time.perf_counter()
-            subprocess.run(cmd, env=env, check=True, capture_output=True)
+            subprocess.run(fieldtest_run(out, jobs), env=env, check=True, capture_output=True)
             return time.perf_counter() - t
 
         def pair() -> float:
@@ -58,10 +60,8 @@ def main() -> None:
             procs, t = [], time.perf_counter()
             for k in (1, 2):
                 shutil.rmtree(root / f"pair{k}", ignore_errors=True)
-                procs.append(subprocess.Popen(
-                    [sys.executable, "-m", "fieldtest", "run", str(root / "raw"), "--out", str(root / f"pair{k}"),
-                     "--json", *([] if args.pdf else ["--set", "report.pdf=false"])],
-                    env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                procs.append(subprocess.Popen(fieldtest_run(root / f"pair{k}", 1), env=env,
+                                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             for p in procs:
                 if p.wait():
                     raise SystemExit("a --jobs 1 command of the pair failed")

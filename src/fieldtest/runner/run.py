@@ -432,14 +432,14 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
             on_done(outcome)
 
     # the campaign step goes to a local pool's workers too: the libraries it needs are loaded there
-    then = (_finish_campaign, out, list(seen), kwargs.get("params") or Params(), kwargs.get("force", False))
+    campaign_step = (out, list(seen), kwargs.get("params") or Params(), kwargs.get("force", False))
     campaign_done = False
     if jobs <= 1 and scheduler is None:
         for run_dir in todo:
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
         lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
-                                       then=None if not campaign or scheduler else then)
+                                       then=None if not campaign or scheduler else (_finish_campaign, *campaign_step))
         # A worker that dies breaks the pool, and every run it still held fails with it. Each of
         # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
         # again fails by itself and takes no other run with it.
@@ -453,7 +453,7 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
                                                          "process pool died while this run was queued or running")
     result = [outcomes[k] for k in order]
     if campaign and not campaign_done:
-        _finish_campaign(*then[1:])
+        _finish_campaign(*campaign_step)
     return result
 
 
