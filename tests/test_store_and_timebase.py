@@ -10,7 +10,8 @@ from synth import write_simple_run
 
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.store import atomic_file, read_table, sha256_file, write_json, write_table
+from fieldtest.io.digest import sha256_file
+from fieldtest.io.store import atomic_file, read_table, write_json, write_table
 from fieldtest.runner.run import process_run
 
 

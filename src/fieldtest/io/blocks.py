@@ -22,7 +22,7 @@ import numpy as np
 
 from fieldtest.errors import StageError
 from fieldtest.io.arrow import arrow_table, column_array
-from fieldtest.io.store import HELD, META_KEY, as_read, atomic_path, dumps_json, read_table_meta, write_table
+from fieldtest.io.store import HELD, META_KEY, as_read, atomic_file, dumps_json, read_table_meta, write_table
 
 #: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
 #: block read touches little more than it needs.
@@ -123,9 +123,9 @@ class TableWriter:
     def _open(self, first: dict[str, np.ndarray]) -> None:
         import pyarrow.parquet as pq
 
-        tmp = self._stack.enter_context(atomic_path(self.path))
+        fh = self._stack.enter_context(atomic_file(self.path))
         # the fieldtest metadata goes into the footer at close, once the stage has completed it
-        self._writer = pq.ParquetWriter(tmp, arrow_table(first).schema, compression="lz4", use_dictionary=False)
+        self._writer = pq.ParquetWriter(fh, arrow_table(first).schema, compression="lz4", use_dictionary=False)
         self._append(first)
 
     def _append(self, cols: dict[str, np.ndarray]) -> None:
@@ -139,11 +139,12 @@ class TableWriter:
                 self._held = None  # too large to hand on: later stages read it back in blocks
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            if self._writer is not None:
+                self._writer.close()
+            self._stack.__exit__(exc_type, exc, tb)  # atomic_file sees the error: it removes the temporary file
+            return
         with self._stack:
-            if exc_type is not None:
-                if self._writer is not None:
-                    self._writer.close()
-                return  # the ExitStack removes the temporary file
             if self._writer is None:
                 write_table(self.path, self._first or {}, self.meta)
                 return

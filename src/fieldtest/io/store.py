@@ -8,9 +8,7 @@ either the old file or nothing, never a half-written file that looks complete.
 from __future__ import annotations
 
 import contextlib
-import functools
 import glob
-import hashlib
 import json
 import os
 import tempfile
@@ -22,6 +20,7 @@ import numpy as np
 
 from fieldtest.errors import StageError
 from fieldtest.io.arrow import arrow_table, column_array
+from fieldtest.io.digest import HashingFile
 
 META_KEY = b"fieldtest"
 
@@ -81,9 +80,15 @@ def atomic_path(path: Path) -> Iterator[Path]:
 
 @contextlib.contextmanager
 def atomic_file(path: Path) -> Iterator[BinaryIO]:
-    """A binary file object whose contents replace ``path`` once the block succeeds."""
-    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+    """A binary file object whose contents replace ``path`` once the block succeeds.
+
+    What is written is hashed on the way out (:class:`~fieldtest.io.digest.HashingFile`), so
+    the file's digest is known without reading it back.
+    """
+    with atomic_path(path) as tmp, tmp.open("wb") as raw:
+        fh = HashingFile(raw)
         yield fh
+    fh.remember(path)
 
 
 def write_bytes(path: Path, data: bytes) -> None:
@@ -237,27 +242,6 @@ def read_table_meta(path: Path) -> dict[str, Any]:
     return json.loads(raw)
 
 
-def sha256_file(path: Path) -> str:
-    """``sha256:<hex>`` of a file, read in chunks.
-
-    Remembered for the process by path, size, modification time and inode (the assumption
-    DVC makes too), so the runner's check of a raw file and ingest's provenance read it once.
-    """
-    st = path.stat()
-    return _sha256(str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
-
-
-def sha256_now(path: Path) -> str:
-    """``sha256:<hex>`` of a file, read now, whatever its size and modification time say."""
-    with open(path, "rb") as fh:
-        return f"sha256:{hashlib.file_digest(fh, 'sha256').hexdigest()}"
-
-
-@functools.lru_cache(maxsize=1024)
-def _sha256(path: str, size: int, mtime_ns: int, inode: int) -> str:
-    return sha256_now(Path(path))
-
-
 class RunStore:
     """Paths of one run's artefacts: ``OUT/<run_id>/<stage>/<name>``."""
 
@@ -298,7 +282,6 @@ __all__ = [
     "read_json",
     "read_table",
     "read_table_meta",
-    "sha256_file",
     "write_bytes",
     "write_json",
     "write_table",

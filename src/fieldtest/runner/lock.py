@@ -17,18 +17,29 @@ import datetime as dt
 import json
 from pathlib import Path
 
-from fieldtest.io.store import sha256_file, sha256_now, write_json
+from fieldtest.io.digest import hash_soon, sha256_file, sha256_now
+from fieldtest.io.store import write_json
 
 LOCK_FILE = "fieldtest.lock.json"
 SCHEMA = "fieldtest.lock/1"
 
 
+def _unchanged(st, previous: dict | None) -> bool:
+    return bool(previous) and previous.get("size") == st.st_size and previous.get("mtime_ns") == st.st_mtime_ns
+
+
 def fingerprint(path: Path, previous: dict | None = None) -> dict:
     """``{"sha256", "size", "mtime_ns"}`` of a file, reusing ``previous`` when size and mtime match."""
     st = path.stat()
-    if previous and previous.get("size") == st.st_size and previous.get("mtime_ns") == st.st_mtime_ns:
+    if _unchanged(st, previous):
         return previous
     return {"sha256": sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def prefetch(path: Path, previous: dict | None = None) -> None:
+    """Start reading the digest :func:`fingerprint` will need, in the background (none if it needs none)."""
+    if not _unchanged(path.stat(), previous):
+        hash_soon(path)
 
 
 def verify(root: Path) -> list[tuple[str, str]]:

@@ -19,7 +19,7 @@ from fieldtest.io.runconfig import RunConfig, campaign_folder, find_run_dirs, lo
 from fieldtest.io.store import HELD, RunStore, dumps_json, remove_temporaries, write_bytes, write_json
 from fieldtest.io.vehicles import search_path
 from fieldtest.runner import pool, registry
-from fieldtest.runner.lock import RunLock, digests, fingerprint, why_run
+from fieldtest.runner.lock import RunLock, digests, fingerprint, prefetch, why_run
 from fieldtest.stages.base import RunContext, Stage
 from fieldtest.stages.params import Params, PipelineParams, PredictParams, PredictPipelineParams
 from fieldtest.stages.vehicle import run_vehicle
@@ -53,19 +53,32 @@ def _failure(stage: str, exc: BaseException) -> dict[str, str]:
     return {"stage": stage, "message": f"internal error ({type(exc).__name__}): {exc}"}
 
 
-def _raw_inputs(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> tuple[dict[str, str], dict]:
-    """Fingerprints of run.toml and every source file (ingest's inputs)."""
-    previous = (lock_entry or {}).get("input_prints", {})
-    prints = {"raw/run.toml": fingerprint(run_dir / "run.toml", previous.get("raw/run.toml"))}
+def _raw_files(run_dir: Path, config: RunConfig) -> dict[str, Path]:
+    """run.toml and every source file there is, under their names in ingest's lock record."""
+    files = {"raw/run.toml": run_dir / "run.toml"}
     for name, spec in config.sources.items():
         try:
             path = source_path(run_dir, spec, name)
         except FieldtestError:
             continue  # ingest itself reports it
-        key = f"raw/{spec.file}"
         if path.is_file():
-            prints[key] = fingerprint(path, previous.get(key))
+            files[f"raw/{spec.file}"] = path
+    return files
+
+
+def _raw_inputs(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> tuple[dict[str, str], dict]:
+    """Fingerprints of run.toml and every source file (ingest's inputs)."""
+    previous = (lock_entry or {}).get("input_prints", {})
+    prints = {key: fingerprint(path, previous.get(key)) for key, path in _raw_files(run_dir, config).items()}
     return digests(prints), prints
+
+
+def _prefetch_raw(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> None:
+    """Start reading the digests of the raw files ingest's decision will need, on the hashing
+    thread, while this process loads the stages' libraries."""
+    previous = (lock_entry or {}).get("input_prints", {})
+    for key, path in _raw_files(run_dir, config).items():
+        prefetch(path, previous.get(key))
 
 
 def _outputs(store: RunStore, stage: Stage) -> dict[str, dict] | None:
@@ -87,9 +100,13 @@ def _current_outputs(store: RunStore, entry: dict | None) -> dict[str, dict] | N
     return out
 
 
-def _forced_from(pipeline: tuple[Stage, ...], force_from: str | None) -> int:
+def _names(pipeline: tuple[Stage, ...] | None) -> tuple[str, ...]:
+    """The stage names of ``pipeline`` (default: the calibration stages, named without importing them)."""
+    return registry.STAGE_NAMES if pipeline is None else tuple(s.name for s in pipeline)
+
+
+def _forced_from(names: tuple[str, ...], force_from: str | None) -> int:
     """Index of the first stage ``--from`` forces (past the end when there is none)."""
-    names = [s.name for s in pipeline]
     if force_from is None:
         return len(names)
     if force_from not in names:
@@ -126,7 +143,7 @@ def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline
     store = RunStore(out, run_id_of(run_dir, config))
     ctx = RunContext(run_dir=run_dir, config=config, store=store)
     lock = RunLock(store.root)
-    forced_from = _forced_from(pipeline, force_from)
+    forced_from = _forced_from(_names(pipeline), force_from)
     upstream: dict[str, dict[str, str]] = {}
     plan, earlier_runs = [], False
     for i, stage in enumerate(pipeline):
@@ -174,9 +191,9 @@ def process_run(
     for a problem with the run: it goes into results.json and the run's status is ``failed``.
     """
     params = params or Params()
-    pipeline = registry.STAGES if pipeline is None else pipeline
-    wanted = stages or tuple(s.name for s in pipeline)
-    forced_from = _forced_from(pipeline, force_from)
+    names = _names(pipeline)
+    wanted = stages or names
+    forced_from = _forced_from(names, force_from)
     t0 = time.perf_counter()
     try:
         config = load_run_config(run_dir)
@@ -187,6 +204,10 @@ def process_run(
         return RunOutcome(store.run_id, str(run_dir), "failed", errors, seconds=time.perf_counter() - t0)
 
     store = RunStore(out, run_id_of(run_dir, config))
+    lock = RunLock(store.root)
+    if names[0] == "ingest" and "ingest" in wanted:
+        _prefetch_raw(run_dir, config, lock.entry("ingest"))
+    pipeline = registry.STAGES if pipeline is None else pipeline  # imports the stages' libraries
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
                      vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
                      memory_mb=params.pipeline.memory_mb)
@@ -197,7 +218,6 @@ def process_run(
             errors = [_failure("config", exc)]
             write_json(store.results_path, build_results(store.run_id, errors=errors, summaries={}))
             return RunOutcome(store.run_id, str(run_dir), "failed", errors, seconds=time.perf_counter() - t0)
-    lock = RunLock(store.root)
     errors: list[dict[str, str]] = []
     tb = None
     ran, skipped = [], []

@@ -16,10 +16,11 @@ from fieldtest.core.signals import SIGNALS, TIME_COLUMN, required_signals
 from fieldtest.core.timebase import check_time_blocks
 from fieldtest.errors import IngestError
 from fieldtest.io.blocks import TableReader
+from fieldtest.io.digest import sha256_file
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
-from fieldtest.io.store import META_KEY, dumps_json, sha256_file, write_table
+from fieldtest.io.store import META_KEY, dumps_json, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams

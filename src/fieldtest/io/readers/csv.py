@@ -246,6 +246,7 @@ def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list
     """
     import polars as pl
 
+    from fieldtest.io.digest import hash_soon
     from fieldtest.io.store import atomic_path
 
     stripped = {n.strip(): n for n in layout.names}
@@ -266,6 +267,7 @@ def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list
         except pl.exceptions.PolarsError as exc:
             raise _diagnose(spec, layout, columns, exc) from exc
         _check_nulls(tmp, path, conversions, spec)
+    hash_soon(target)  # polars wrote it by name: its digest is read while the stage goes on
 
 
 def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:
