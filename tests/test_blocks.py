@@ -189,6 +189,35 @@ def test_a_campaign_in_small_blocks_gives_the_whole_records_results(sim_campaign
                     json.loads((out / "coefficients.json").read_text())) == []
 
 
+def test_a_grid_too_long_to_hold_goes_through_a_temporary_table_to_the_same_aligned_table(tmp_path, monkeypatch):
+    """Sync holds its grid between its two passes while it fits the hand-off's budget (an
+    hour does), and spills it to a temporary table beyond: the aligned table is the same."""
+    from synth import write_simple_run
+
+    from fieldtest.io.store import HELD
+    from fieldtest.runner.run import process_run
+    from fieldtest.stages import sync
+    from fieldtest.stages.params import Params, PipelineParams
+
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=60.0)  # two grid blocks at SMALL
+    params = Params(pipeline=PipelineParams(memory_mb=SMALL))
+    assert not process_run(run, tmp_path / "held", params=params, stages=("ingest", "sync")).errors
+    opened = []
+
+    class Writer(sync.TableWriter):
+        def __init__(self, path, meta, **kw):
+            opened.append(path.name)
+            super().__init__(path, meta, **kw)
+
+    monkeypatch.setattr(sync, "TableWriter", Writer)
+    monkeypatch.setattr(HELD, "budget_bytes", 64 * 1024)
+    assert not process_run(run, tmp_path / "spilled", params=params, stages=("ingest", "sync")).errors
+    assert opened == [".grid.parquet.tmp.parquet", "aligned.parquet"]
+    held, spilled = (tmp_path / d / "R1" / "sync" for d in ("held", "spilled"))
+    assert (spilled / "aligned.parquet").read_bytes() == (held / "aligned.parquet").read_bytes()
+    assert sorted(p.name for p in spilled.iterdir()) == sorted(p.name for p in held.iterdir())  # no grid left
+
+
 def test_predict_in_small_blocks_gives_the_whole_records_prediction(sim_campaign, tmp_path):
     from fieldtest.runner.run import predict_campaign
 

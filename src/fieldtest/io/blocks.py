@@ -94,10 +94,12 @@ class TableWriter:
     block is written with :func:`write_table` (and so handed on in memory); one of many
     blocks is handed on when all of them fit the hand-off's budget. Metadata may be
     completed after the blocks (``writer.meta.update(...)``): it is written when the table closes.
+    A temporary table, which no lock record lists, is written with ``hashed=False``: no digest.
     """
 
-    def __init__(self, path: Path, meta: Mapping[str, Any]) -> None:
+    def __init__(self, path: Path, meta: Mapping[str, Any], *, hashed: bool = True) -> None:
         self.path = path
+        self.hashed = hashed
         self.meta = dict(meta)
         self._first: dict[str, np.ndarray] | None = None
         self._writer = None
@@ -123,7 +125,7 @@ class TableWriter:
     def _open(self, first: dict[str, np.ndarray]) -> None:
         import pyarrow.parquet as pq
 
-        fh = self._stack.enter_context(atomic_file(self.path))
+        fh = self._stack.enter_context(atomic_file(self.path, hashed=self.hashed))
         # the fieldtest metadata goes into the footer at close, once the stage has completed it
         self._writer = pq.ParquetWriter(fh, arrow_table(first).schema, compression="lz4", use_dictionary=False)
         self._append(first)
@@ -146,7 +148,7 @@ class TableWriter:
             return
         with self._stack:
             if self._writer is None:
-                write_table(self.path, self._first or {}, self.meta)
+                write_table(self.path, self._first or {}, self.meta, hashed=self.hashed)
                 return
             meta_json = dumps_json(self.meta)
             self._writer.add_key_value_metadata({META_KEY.decode(): meta_json})

@@ -79,16 +79,18 @@ def atomic_path(path: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_file(path: Path) -> Iterator[BinaryIO]:
+def atomic_file(path: Path, *, hashed: bool = True) -> Iterator[BinaryIO]:
     """A binary file object whose contents replace ``path`` once the block succeeds.
 
-    What is written is hashed on the way out (:class:`~fieldtest.io.digest.HashingFile`), so
-    the file's digest is known without reading it back.
+    With ``hashed`` (not for a temporary table), what is written is hashed on the way out
+    (:class:`~fieldtest.io.digest.HashingFile`), so the file's digest is known without
+    reading it back.
     """
     with atomic_path(path) as tmp, tmp.open("wb") as raw:
-        fh = HashingFile(raw)
+        fh = HashingFile(raw) if hashed else raw
         yield fh
-    fh.remember(path)
+    if hashed:
+        fh.remember(path)
 
 
 def write_bytes(path: Path, data: bytes) -> None:
@@ -190,7 +192,8 @@ class _Held:
 HELD = _Held(budget_bytes=256 * 2**20)
 
 
-def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
+def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str, Any], *,
+                hashed: bool = True) -> None:
     """Write equal-length arrays as a Parquet table with ``meta`` as JSON in its metadata.
 
     The process keeps what it wrote (:data:`HELD`), so a later stage in the same process
@@ -202,7 +205,7 @@ def write_table(path: Path, columns: Mapping[str, np.ndarray], meta: Mapping[str
     table = arrow_table(columns)
     meta_json = dumps_json(meta)
     table = table.replace_schema_metadata({META_KEY: meta_json.encode("utf-8")})
-    with atomic_file(path) as fh:
+    with atomic_file(path, hashed=hashed) as fh:
         # lz4 and no dictionary pages: intermediate artefacts are written and read once per
         # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x)
         pq.write_table(table, fh, compression="lz4", use_dictionary=False)

@@ -22,7 +22,7 @@ from fieldtest.core.sync import (
 )
 from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
-from fieldtest.io.store import write_json
+from fieldtest.io.store import HELD, write_json
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.blocked import Resampler, Source, despike, lowpassed_blocks
 from fieldtest.stages.params import SyncParams
@@ -119,18 +119,26 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
 
 
 class _Grid:
-    """The resampled grid between the two passes: held when it is one block, else a temporary table."""
+    """The resampled grid between the two passes: held while it fits the hand-off's budget
+    (:data:`~fieldtest.io.store.HELD`, 256 MB: an hour's grid), else spilled to a temporary table."""
 
-    def __init__(self, path, single: bool) -> None:
-        self.path, self.single = path, single
+    def __init__(self, path) -> None:
+        self.path = path
         self.blocks: list[dict[str, np.ndarray]] = []
-        self._writer = None if single else TableWriter(path, {}).__enter__()
+        self._bytes = 0
+        self._writer = self._reader = None
 
     def add(self, cols: dict[str, np.ndarray]) -> None:
-        if self.single:
-            self.blocks.append(cols)
-        else:
+        if self._writer is not None:
             self._writer.write(cols)
+            return
+        self.blocks.append(cols)
+        self._bytes += sum(a.nbytes for a in cols.values())
+        if self._bytes > HELD.budget_bytes:  # too long to hold: the blocks so far go to the table, and the rest
+            self._writer = TableWriter(self.path, {}, hashed=False).__enter__()
+            for block in self.blocks:
+                self._writer.write(block)
+            self.blocks.clear()
 
     def close(self) -> None:
         if self._writer is not None:
@@ -138,7 +146,7 @@ class _Grid:
             self._reader = TableReader(self.path)
 
     def read(self, columns: list[str] | None, spans_: list[tuple[int, int]]):
-        if self.single:
+        if self._reader is None:
             yield from ({c: b[c] for c in (columns or b)} for b in self.blocks)
             return
         for a, b in spans_:
@@ -146,7 +154,7 @@ class _Grid:
 
     def remove(self) -> None:
         self.blocks.clear()
-        if not self.single:
+        if self._writer is not None:
             self.path.unlink(missing_ok=True)
 
 
@@ -176,7 +184,7 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     w_res = Resampler(w_src, w_meta["units"], leeward_side=lee, params=params, despiked=False)
     p_res = Resampler(p_src, p_meta["units"], leeward_side=lee, params=params, despiked=True)
     # named as a temporary file, so a run killed mid-sync leaves nothing the store takes for an artefact
-    grid = _Grid(store.path(NAME, ".grid.parquet.tmp.parquet"), single=len(blocks) == 1)
+    grid = _Grid(store.path(NAME, ".grid.parquet.tmp.parquet"))
     try:
         for a, b in blocks:
             g = np.arange(first + a, first + b) / fs
