@@ -6,6 +6,7 @@ cut-off at or above Nyquist is an error, never silently changed.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +100,14 @@ class Spectrum:
         return float(self.freq_hz[1] - self.freq_hz[0])
 
 
+@functools.lru_cache(maxsize=4)
+def _window(name: str, n: int) -> np.ndarray:
+    """A symmetric window, read-only: every signal of a run has the same length, so it is computed once."""
+    w = sp_signal.get_window(name, n, fftbins=False)
+    w.flags.writeable = False
+    return w
+
+
 def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") -> Spectrum:
     """Single-sided FFT amplitude spectrum after removing mean and linear trend.
 
@@ -110,7 +119,7 @@ def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") 
     n = x.size
     if n < 8:
         raise SignalError(f"the signal has {n} samples; a spectrum needs at least 8")
-    w = sp_signal.get_window(window, n, fftbins=False) if window else np.ones(n)
+    w = _window(window, n) if window else np.ones(n)
     gain = w.sum()
     nfft = sp_fft.next_fast_len(n, real=True)
     spec = np.abs(sp_fft.rfft(x * w, n=nfft)) * 2.0 / gain
