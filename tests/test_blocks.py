@@ -120,10 +120,12 @@ def test_time_and_channel_checks_in_blocks_match_the_whole_column():
     assert "runs of up to 80" in channel_problems("roll", x, unit_label="deg")[0][0]
 
 
-def test_filtering_in_blocks_equals_the_whole_record(tmp_path):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_filtering_in_blocks_equals_the_whole_record(tmp_path, threads):
     rng = np.random.default_rng(4)
     n = 60_000
     x = np.cumsum(rng.normal(size=n)) * 0.01
+    y = np.cumsum(rng.normal(size=n)) * 0.02
     valid = np.ones(n, dtype=bool)
     valid[10_000:10_050] = False  # gaps: stretches filtered apart, one across a seam
     valid[16_380:16_400] = False
@@ -131,15 +133,26 @@ def test_filtering_in_blocks_equals_the_whole_record(tmp_path):
     with TableWriter(path, {}) as writer:
         for a in range(0, n, 7000):
             writer.write({"time_s": np.arange(a, min(n, a + 7000)) / FS, "valid": valid[a:a + 7000],
-                          "x": x[a:a + 7000]})
-    want, keep = lowpass_valid(x, valid, sfreq_hz=FS, cutoff_hz=1.0, edge_s=0.5)
-    got, ok = np.empty(n), np.zeros(n, dtype=bool)
-    for a, b, filtered, kept, _ in lowpassed_blocks(TableReader(path), {"x": 1.0}, block=8192, sfreq_hz=FS,
-                                                    edge_s=0.5):
-        got[a:b], ok[a:b] = filtered["x"], kept["x"]
-    assert np.array_equal(ok, keep)
-    scale = np.nanmax(np.abs(want))
-    assert np.nanmax(np.abs(got - want)) <= 1e-9 * scale
+                          "x": x[a:a + 7000], "y": y[a:a + 7000]})
+    cutoffs = {"x": 1.0, "y": 2.0}
+    got = {c: np.empty(n) for c in cutoffs}
+    ok = {c: np.zeros(n, dtype=bool) for c in cutoffs}
+    for a, b, filtered, kept, _ in lowpassed_blocks(TableReader(path), cutoffs, block=8192, sfreq_hz=FS,
+                                                    edge_s=0.5, threads=threads):
+        for c in cutoffs:
+            got[c][a:b], ok[c][a:b] = filtered[c], kept[c]
+    for c, signal in (("x", x), ("y", y)):
+        want, keep = lowpass_valid(signal, valid, sfreq_hz=FS, cutoff_hz=cutoffs[c], edge_s=0.5)
+        assert np.array_equal(ok[c], keep), c
+        scale = np.nanmax(np.abs(want))
+        assert np.nanmax(np.abs(got[c] - want)) <= 1e-9 * scale, c
+    if threads > 1:  # columns filtered at once give the very numbers of one at a time
+        one = {c: np.empty(n) for c in cutoffs}
+        for a, b, filtered, _, _ in lowpassed_blocks(TableReader(path), cutoffs, block=8192, sfreq_hz=FS, edge_s=0.5):
+            for c in cutoffs:
+                one[c][a:b] = filtered[c]
+        for c in cutoffs:
+            assert np.array_equal(one[c], got[c], equal_nan=True), c
 
 
 def test_the_block_size_follows_the_memory_budget():

@@ -33,6 +33,11 @@ def _context():
     return multiprocessing.get_context("spawn")
 
 
+def cores() -> int:
+    """The CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def executor(jobs: int, scheduler: str | None):
     """A concurrent.futures executor and the function that closes it (``interrupted=True``: at once)."""
     if scheduler:

@@ -178,6 +178,7 @@ def process_run(
     force: bool = False,
     force_from: str | None = None,
     progress: Progress | None = None,
+    threads: int = 1,
 ) -> RunOutcome:
     """Run ``stages`` (default: all of ``pipeline``, by default the calibration stages) for ``run_dir`` and
     write its results.json.
@@ -187,7 +188,8 @@ def process_run(
     ``FIELDTEST_VEHICLES``, then among the vehicles that ship with fieldtest.
 
     A stage whose lock record still holds is skipped, unless ``force`` or it comes at or
-    after ``force_from``. ``params`` has one section per stage, named after it. Never raises
+    after ``force_from``. ``params`` has one section per stage, named after it. ``threads``:
+    how many columns a stage may work on at once (the cores the run has to itself). Never raises
     for a problem with the run: it goes into results.json and the run's status is ``failed``.
     """
     params = params or Params()
@@ -210,7 +212,7 @@ def process_run(
     pipeline = registry.STAGES if pipeline is None else pipeline  # imports the stages' libraries
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
                      vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
-                     memory_mb=params.pipeline.memory_mb)
+                     memory_mb=params.pipeline.memory_mb, threads=threads)
     if config.vehicle:  # a vehicle that is named but not found fails the run before any work
         try:
             run_vehicle(ctx)
@@ -428,6 +430,8 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
     """
     check_out_dir(raw, out)
     kwargs.setdefault("campaign_dir", campaign_folder(raw))
+    # the cores are shared among a local pool's runs; a Dask worker's runs get one thread each
+    kwargs.setdefault("threads", 1 if scheduler else max(1, pool.cores() // max(1, jobs)))
     seen: dict[str, Path] = {}
     todo: list[Path] = []
     outcomes: dict[str, RunOutcome] = {}

@@ -21,6 +21,9 @@ class RunContext:
     vehicles_dirs: tuple[Path, ...] = ()
     #: the memory budget of a stage (``pipeline.memory_mb``): it sets the block size, never a result
     memory_mb: float = 1024.0
+    #: the threads a stage may use on independent columns (the cores this run has to itself):
+    #: they set the speed, never a result
+    threads: int = 1
 
     @property
     def run_id(self) -> str:

@@ -3,6 +3,8 @@ and zero-phase low-passes whose block seams change nothing."""
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import functools
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -50,7 +52,7 @@ def lowpass_overlap(*, sfreq_hz: float, cutoffs: list[float], order: int, edge_s
 
 
 def lowpassed_blocks(reader: TableReader, cutoffs: dict[str, float], *, block: int, sfreq_hz: float, order: int = 4,
-                     edge_s: float = 0.0, extra: tuple[str, ...] = ()
+                     edge_s: float = 0.0, extra: tuple[str, ...] = (), threads: int = 1
                      ) -> Iterator[tuple[int, int, dict[str, np.ndarray], dict[str, np.ndarray],
                                          dict[str, np.ndarray]]]:
     """Each block's rows ``[a, b)``, its columns low-passed (:func:`lowpass_valid`) with their
@@ -58,19 +60,38 @@ def lowpassed_blocks(reader: TableReader, cutoffs: dict[str, float], *, block: i
 
     Every block is filtered over its rows and an overlap either side, so a valid stretch that
     crosses a seam is filtered as one: the result equals the whole-record filter (to 1e-13 of
-    full scale, the settling of the filter).
+    full scale, the settling of the filter). With ``threads`` > 1 that many columns are
+    filtered at once (scipy's filter loop releases the GIL); each column's result is the same.
     """
     overlap = lowpass_overlap(sfreq_hz=sfreq_hz, cutoffs=list(cutoffs.values()), order=order, edge_s=edge_s)
-    for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
-        cols = reader.read([TIME_COLUMN, "valid", *cutoffs, *(c for c in extra if c not in cutoffs)], lo, hi)
-        valid = cols["valid"].astype(bool)
-        filtered, ok = {}, {}
-        for name, cutoff in cutoffs.items():
-            y, keep = lowpass_valid(cols[name], valid & np.isfinite(cols[name]), sfreq_hz=sfreq_hz,
-                                    cutoff_hz=cutoff, order=order, edge_s=edge_s)
-            filtered[name], ok[name] = y[a - lo: b - lo], keep[a - lo: b - lo]
-        plain = {k: v[a - lo: b - lo] for k, v in cols.items() if k in (TIME_COLUMN, "valid", *extra)}
-        yield a, b, filtered, ok, plain
+    with column_threads(threads) as map_columns:
+        for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
+            cols = reader.read([TIME_COLUMN, "valid", *cutoffs, *(c for c in extra if c not in cutoffs)], lo, hi)
+            valid = cols["valid"].astype(bool)
+
+            def one(name: str, cutoff: float):  # mapped within this block's iteration
+                y, keep = lowpass_valid(cols[name], valid & np.isfinite(cols[name]), sfreq_hz=sfreq_hz,
+                                        cutoff_hz=cutoff, order=order, edge_s=edge_s)
+                return y[a - lo: b - lo], keep[a - lo: b - lo]
+
+            done = dict(zip(cutoffs, map_columns(one, cutoffs, cutoffs.values()), strict=True))
+            filtered = {name: y for name, (y, _) in done.items()}
+            ok = {name: keep for name, (_, keep) in done.items()}
+            plain = {k: v[a - lo: b - lo] for k, v in cols.items() if k in (TIME_COLUMN, "valid", *extra)}
+            yield a, b, filtered, ok, plain
+
+
+@contextlib.contextmanager
+def column_threads(threads: int) -> Iterator[Callable[..., Iterator]]:
+    """A ``map`` over independent columns: the built-in one for one thread, else a pool of ``threads``.
+
+    Results come back in the order of the columns, whatever order they finish in.
+    """
+    if threads <= 1:
+        yield map
+        return
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="fieldtest-column") as pool:
+        yield pool.map
 
 
 class Source:

@@ -34,7 +34,8 @@ def run(ctx: RunContext, params: FilterParams) -> StageOutput:
     kept = 0
     with TableWriter(ctx.store.path(NAME, FILTERED), out_meta) as writer:
         for _, _, filtered, ok, plain in lowpassed_blocks(reader, cutoffs, block=block, sfreq_hz=fs,
-                                                          order=params.order, edge_s=params.edge_s):
+                                                          order=params.order, edge_s=params.edge_s,
+                                                          threads=ctx.threads):
             valid = plain["valid"].astype(bool)
             keep = valid.copy()
             for name in ("D", "roll_deg", "lateral_m"):

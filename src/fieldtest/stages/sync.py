@@ -136,9 +136,8 @@ class _Grid:
         self._bytes += sum(a.nbytes for a in cols.values())
         if self._bytes > HELD.budget_bytes:  # too long to hold: the blocks so far go to the table, and the rest
             self._writer = TableWriter(self.path, {}, hashed=False).__enter__()
-            for block in self.blocks:
-                self._writer.write(block)
-            self.blocks.clear()
+            while self.blocks:  # each block let go as it is written: the peak stays that of the held grid
+                self._writer.write(self.blocks.pop(0))
 
     def close(self) -> None:
         if self._writer is not None:
@@ -229,7 +228,8 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
         out.warnings.append(f"P_L + P_W is below {params.min_load_fraction:.0%} of its median at {counts['undefined']} "
                             "sample(s): D is undefined there and those samples are invalid")
     if clock.method == "pulse" and counts["valid"] > 10 * fs:
-        clock.physical_lag_s = _physical_lag(TableReader(store.path(NAME, ALIGNED)), block=block, sfreq_hz=fs)
+        clock.physical_lag_s = _physical_lag(TableReader(store.path(NAME, ALIGNED)), block=block, sfreq_hz=fs,
+                                             threads=ctx.threads)
     write_json(store.path(NAME, CLOCK), {**clock.to_dict(), "details": clock.details})
 
     n_invalid = n_grid - counts["valid"]
@@ -270,11 +270,11 @@ def _indices(cols: dict[str, np.ndarray], *, ref: float, static_load: float, veh
             *(cols[k] for k in DEFLECTIONS), b_S_m=g.secondary_semi_spacing_m, b_P_m=g.primary_semi_spacing_m)
 
 
-def _physical_lag(aligned: TableReader, *, block: int, sfreq_hz: float) -> float:
+def _physical_lag(aligned: TableReader, *, block: int, sfreq_hz: float, threads: int = 1) -> float:
     """The lag of D behind roll, both low-passed at 2 Hz, over the samples where both are valid."""
     products = lag_products(sfreq_hz=sfreq_hz)
     for _, _, filtered, ok, _ in lowpassed_blocks(aligned, {"D": 2.0, "roll_deg": 2.0}, block=block,
-                                                  sfreq_hz=sfreq_hz):
+                                                  sfreq_hz=sfreq_hz, threads=threads):
         both = ok["D"] & ok["roll_deg"]
         products.add(filtered["D"][both], filtered["roll_deg"][both])
     return lag_from(products, sfreq_hz=sfreq_hz)
