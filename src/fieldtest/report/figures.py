@@ -39,6 +39,7 @@ def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = Fal
     panels with numeric ticks. Figures whose tick labels are names of any length (run ids)
     use matplotlib's constrained layout instead, which measures them, at about twice the cost.
     """
+    import matplotlib
     from matplotlib.figure import Figure
 
     if fixed:
@@ -50,7 +51,10 @@ def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = Fal
                 "bottom": m["bottom"] / height_in, "top": 1 - m["top"] / height_in,
                 "wspace": m["wgap"] / inner_w, "hspace": hgap / inner_h}
         fig = Figure(figsize=(WIDTH_IN, height_in))
-        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid)
+        # titles at the top edge: nothing is drawn above a panel, so matplotlib need not measure
+        # every tick label at each draw to find room for them
+        with matplotlib.rc_context({"axes.titley": 1.0}):
+            axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid)
     else:
         fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
         axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
