@@ -17,7 +17,6 @@ from fieldtest.core.spectral_peak import (
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.store import write_table
 from fieldtest.stages.base import RunContext, Stage, StageOutput
-from fieldtest.stages.blocked import column_threads
 from fieldtest.stages.params import SpectrumParams
 from fieldtest.stages.sync import ALIGNED
 
@@ -38,13 +37,14 @@ class _Record:
         self.invalid = self.n = 0
 
 
-def _whole(valid: np.ndarray, x: np.ndarray, fs: float, params: SpectrumParams
+def _whole(reader: TableReader, column: str, fs: float, params: SpectrumParams
            ) -> tuple[Spectrum, Spectrum, object, float] | None:
     """Spectra of a record short enough to be held: the amplitude spectrum of the whole record."""
-    ok = valid & np.isfinite(x)
+    cols = reader.read(["valid", column])
+    ok = cols["valid"].astype(bool) & np.isfinite(cols[column])
     if ok.sum() < 16:
         return None
-    series = bridge(x, ok)
+    series = bridge(cols[column], ok)
     spec = amplitude_spectrum(series, sfreq_hz=fs)
     dens = welch_psd(series, sfreq_hz=fs, segment_s=params.welch_segment_s)
     segment_s = segment_length_s(series.size / fs, params.peak_segment_s)
@@ -122,16 +122,10 @@ def run(ctx: RunContext, params: SpectrumParams) -> StageOutput:
     if long:
         found = _long(reader, list(present.values()), fs, params, memory_mb=ctx.memory_mb)
         method = None
-    else:  # the signals are independent: on the run's cores, several at once (read here, in one thread)
-        cols = reader.read(["valid", *present.values()])
-        valid = cols["valid"].astype(bool)
-        with column_threads(ctx.threads) as map_columns:
-            found = dict(zip(present.values(), map_columns(lambda c: _whole(valid, cols[c], fs, params),
-                                                           present.values()), strict=True))
     amp, psd, spectra, warnings, bridged = {}, {}, {}, [], {}
     freq = psd_freq = None
     for key, column in present.items():
-        got = found[column]
+        got = found[column] if long else _whole(reader, column, fs, params)
         if got is None:
             warnings.append(f"spectrum: {key} has too few valid samples for a spectrum")
             spectra[key] = None
