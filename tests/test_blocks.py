@@ -298,3 +298,27 @@ def test_the_fit_in_chunks_is_statsmodels_ols_with_newey_west():
         np.testing.assert_allclose([fit.ci95_ols[k] for k in spec.names], plain.conf_int(0.05), rtol=1e-9)
         assert fit.r2 == pytest.approx(plain.rsquared, rel=1e-9)
         np.testing.assert_allclose(fit.residual_quantiles, np.quantile(plain.resid, [0.025, 0.975]), rtol=1e-9)
+
+
+def test_a_run_on_two_threads_gives_the_very_tables_and_results_of_one(tmp_path, monkeypatch):
+    """Filter and sync's lag low-pass several columns at once when the run has cores to itself
+    (and its blocks are long); the order of the results and every number stay those of one
+    column at a time."""
+    from synth import write_simple_run
+
+    from fieldtest.runner.run import process_run
+    from fieldtest.stages import blocked
+    from fieldtest.stages.params import Params, ReportParams
+
+    monkeypatch.setattr(blocked, "THREADED_ROWS", 0)  # a one-minute run's blocks are threaded too
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=60.0)
+    params = Params(report=ReportParams(pdf=False))
+    for threads in (1, 2):
+        assert process_run(run, tmp_path / f"t{threads}", params=params, threads=threads).ok
+    one, two = tmp_path / "t1" / "R1", tmp_path / "t2" / "R1"
+    tables = sorted(p.relative_to(one) for p in one.glob("*/*.parquet"))
+    assert len(tables) >= 6
+    for table in tables:
+        assert (two / table).read_bytes() == (one / table).read_bytes(), table
+    a, b = (json.loads((d / "results.json").read_text()) for d in (one, two))
+    assert {k: v for k, v in a.items() if k != "provenance"} == {k: v for k, v in b.items() if k != "provenance"}

@@ -51,6 +51,12 @@ def lowpass_overlap(*, sfreq_hz: float, cutoffs: list[float], order: int, edge_s
     return settle + int(round(edge_s * sfreq_hz)) + 2
 
 
+#: Rows a block needs before its columns are filtered on several threads. Below it (a few
+#: minutes at 260 Hz) the threads' hand-overs cost more than the filtering they share:
+#: measured, the filter stage of 8 one-minute runs took 25 % longer on two threads.
+THREADED_ROWS = 2**16
+
+
 def lowpassed_blocks(reader: TableReader, cutoffs: dict[str, float], *, block: int, sfreq_hz: float, order: int = 4,
                      edge_s: float = 0.0, extra: tuple[str, ...] = (), threads: int = 1
                      ) -> Iterator[tuple[int, int, dict[str, np.ndarray], dict[str, np.ndarray],
@@ -60,11 +66,13 @@ def lowpassed_blocks(reader: TableReader, cutoffs: dict[str, float], *, block: i
 
     Every block is filtered over its rows and an overlap either side, so a valid stretch that
     crosses a seam is filtered as one: the result equals the whole-record filter (to 1e-13 of
-    full scale, the settling of the filter). With ``threads`` > 1 that many columns are
-    filtered at once (scipy's filter loop releases the GIL); each column's result is the same.
+    full scale, the settling of the filter). With ``threads`` > 1 and blocks of at least
+    :data:`THREADED_ROWS` rows, that many columns are filtered at once (scipy's filter loop
+    releases the GIL); each column's result is the same.
     """
     overlap = lowpass_overlap(sfreq_hz=sfreq_hz, cutoffs=list(cutoffs.values()), order=order, edge_s=edge_s)
-    with column_threads(threads) as map_columns:
+    long = min(reader.n_rows, block + 2 * overlap) >= THREADED_ROWS
+    with column_threads(threads if long else 1) as map_columns:
         for lo, a, b, hi in carry_blocks(reader.n_rows, block, overlap):
             cols = reader.read([TIME_COLUMN, "valid", *cutoffs, *(c for c in extra if c not in cutoffs)], lo, hi)
             valid = cols["valid"].astype(bool)
