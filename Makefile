@@ -31,10 +31,10 @@ test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
-## (notebook, CSV floor, PDF, --jobs 2 with the machine's ceiling for two processes), every results.json number against the last commit
-## that changed a number on purpose (NUMBERS_BASELINE: the dominant frequency's resonance
-## fit), and ingest of every format beside the commit before the readers package
-## (BENCH_BASELINE)
+## (notebook, CSV floor, PDF, --jobs 2 with the machine's ceiling for two processes), every
+## results.json number against the last commit that changed a number on purpose
+## (NUMBERS_BASELINE: the dominant frequency's resonance fit), and ingest of every format
+## beside the commit before the readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
 NUMBERS_BASELINE ?= bc20464
 bench: $(VENV)/.installed-test

@@ -135,22 +135,24 @@ def test_filtering_in_blocks_equals_the_whole_record(tmp_path, threads):
             writer.write({"time_s": np.arange(a, min(n, a + 7000)) / FS, "valid": valid[a:a + 7000],
                           "x": x[a:a + 7000], "y": y[a:a + 7000]})
     cutoffs = {"x": 1.0, "y": 2.0}
-    got = {c: np.empty(n) for c in cutoffs}
-    ok = {c: np.zeros(n, dtype=bool) for c in cutoffs}
-    for a, b, filtered, kept, _ in lowpassed_blocks(TableReader(path), cutoffs, block=8192, sfreq_hz=FS,
-                                                    edge_s=0.5, threads=threads):
-        for c in cutoffs:
-            got[c][a:b], ok[c][a:b] = filtered[c], kept[c]
+
+    def in_blocks(threads: int) -> tuple[dict, dict]:
+        got = {c: np.empty(n) for c in cutoffs}
+        ok = {c: np.zeros(n, dtype=bool) for c in cutoffs}
+        for a, b, filtered, kept, _ in lowpassed_blocks(TableReader(path), cutoffs, block=8192, sfreq_hz=FS,
+                                                        edge_s=0.5, threads=threads):
+            for c in cutoffs:
+                got[c][a:b], ok[c][a:b] = filtered[c], kept[c]
+        return got, ok
+
+    got, ok = in_blocks(threads)
     for c, signal in (("x", x), ("y", y)):
         want, keep = lowpass_valid(signal, valid, sfreq_hz=FS, cutoff_hz=cutoffs[c], edge_s=0.5)
         assert np.array_equal(ok[c], keep), c
         scale = np.nanmax(np.abs(want))
         assert np.nanmax(np.abs(got[c] - want)) <= 1e-9 * scale, c
     if threads > 1:  # columns filtered at once give the very numbers of one at a time
-        one = {c: np.empty(n) for c in cutoffs}
-        for a, b, filtered, _, _ in lowpassed_blocks(TableReader(path), cutoffs, block=8192, sfreq_hz=FS, edge_s=0.5):
-            for c in cutoffs:
-                one[c][a:b] = filtered[c]
+        one, _ = in_blocks(1)
         for c in cutoffs:
             assert np.array_equal(one[c], got[c], equal_nan=True), c
 

@@ -21,6 +21,16 @@ def _read(path) -> str:
     return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def test_sha256_is_remembered_only_while_the_file_is_unchanged(tmp_path):
+    path = tmp_path / "log.csv"
+    path.write_bytes(b"time_s,x\n0,1\n")
+    assert sha256_file(path) == "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
+    stamp = path.stat().st_mtime_ns
+    path.write_bytes(b"time_s,x\n0,2\n")  # same size: only the modification time tells
+    os.utime(path, ns=(stamp + 1_000_000, stamp + 1_000_000))
+    assert sha256_file(path) == "sha256:" + hashlib.sha256(b"time_s,x\n0,2\n").hexdigest()
+
+
 @pytest.fixture
 def no_reading_back(monkeypatch):
     """sha256_file may not read a file for its digest: what it gives must come from the writing.

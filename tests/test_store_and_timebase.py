@@ -1,8 +1,6 @@
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 
 import numpy as np
 import pytest
@@ -10,7 +8,6 @@ from synth import write_simple_run
 
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.digest import sha256_file
 from fieldtest.io.store import atomic_file, read_table, write_json, write_table
 from fieldtest.runner.run import process_run
 
@@ -23,16 +20,6 @@ def test_interrupted_write_keeps_the_old_file(tmp_path):
         raise RuntimeError("boom")
     assert json.loads(target.read_text()) == {"v": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
-
-
-def test_sha256_is_remembered_only_while_the_file_is_unchanged(tmp_path):
-    path = tmp_path / "log.csv"
-    path.write_bytes(b"time_s,x\n0,1\n")
-    assert sha256_file(path) == "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
-    stamp = path.stat().st_mtime_ns
-    path.write_bytes(b"time_s,x\n0,2\n")  # same size: only the modification time tells
-    os.utime(path, ns=(stamp + 1_000_000, stamp + 1_000_000))
-    assert sha256_file(path) == "sha256:" + hashlib.sha256(b"time_s,x\n0,2\n").hexdigest()
 
 
 def test_parquet_artefact_keeps_units_and_provenance(tmp_path):

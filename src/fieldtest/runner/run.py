@@ -105,6 +105,11 @@ def _names(pipeline: tuple[Stage, ...] | None) -> tuple[str, ...]:
     return registry.STAGE_NAMES if pipeline is None else tuple(s.name for s in pipeline)
 
 
+def _stages(pipeline: tuple[Stage, ...] | None) -> tuple[Stage, ...]:
+    """``pipeline``, or by default the calibration stages (this imports their libraries)."""
+    return registry.STAGES if pipeline is None else pipeline
+
+
 def _forced_from(names: tuple[str, ...], force_from: str | None) -> int:
     """Index of the first stage ``--from`` forces (past the end when there is none)."""
     if force_from is None:
@@ -135,7 +140,7 @@ def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline
     """What :func:`process_run` would do, without doing it: each stage and why it would run
     (``None``: it would be skipped)."""
     params = params or Params()
-    pipeline = registry.STAGES if pipeline is None else pipeline
+    pipeline = _stages(pipeline)
     try:
         config = load_run_config(run_dir)
     except FieldtestError as exc:
@@ -209,7 +214,7 @@ def process_run(
     lock = RunLock(store.root)
     if names[0] == "ingest" and "ingest" in wanted:
         _prefetch_raw(run_dir, config, lock.entry("ingest"))
-    pipeline = registry.STAGES if pipeline is None else pipeline  # imports the stages' libraries
+    pipeline = _stages(pipeline)  # once the raw files are being hashed
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
                      vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
                      memory_mb=params.pipeline.memory_mb, threads=threads)
