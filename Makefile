@@ -25,10 +25,13 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 run: $(VENV)/.installed-run
 	$(BIN)/fieldtest run $(RAW) --out $(OUT) --config $(CONFIG)
 
-## make test: install with the test extras, check the layer contracts, run the suite
+## make test: install with the test extras, check the layer contracts, run the suite on one
+## worker per core, up to TEST_WORKERS (pytest-xdist; the tests that start process pools, in
+## the group `process_pools`, all go to one worker, one after another)
+TEST_WORKERS ?= 4
 test: $(VENV)/.installed-test
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
 ## (notebook, CSV floor, PDF, --jobs 2 with the machine's ceiling for two processes), every

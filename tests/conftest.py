@@ -25,6 +25,13 @@ def tree_hashes(root: Path) -> dict[str, str]:
     }
 
 
+#: For the tests that start process pools (``--jobs 2``, Dask, a multiprocessing queue). Some of
+#: them check that no pool's semaphore is left in /dev/shm, which any pool running beside them
+#: would upset: `make test` runs the suite on several workers (pytest-xdist, ``--dist loadgroup``),
+#: and sends every test of this group to one worker, one after another.
+POOLS = pytest.mark.xdist_group("process_pools")
+
+
 @pytest.fixture
 def hashes():
     return tree_hashes

@@ -10,6 +10,7 @@ import threading
 
 import numpy as np
 import pytest
+from conftest import POOLS
 
 from fieldtest.io import digest
 from fieldtest.io.blocks import TableWriter
@@ -87,6 +88,7 @@ def _child(path, out, done) -> None:
     done.put((sha256_file(path), sha256_file(out)))
 
 
+@POOLS
 def test_a_forked_child_hashes_on_its_own_thread(tmp_path):
     """A digest under way in the parent never finishes in a forked child: the child must not wait for it."""
     path = tmp_path / "raw.csv"

@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import POOLS
 from synth import write_simple_run
 
 from fieldtest.runner.run import process_campaign
@@ -97,6 +98,7 @@ def _results(out: Path, run_id: str) -> dict:
     return json.loads((out / run_id / "results.json").read_text())
 
 
+@POOLS
 @pytest.mark.parametrize("jobs", [1, 2])
 @pytest.mark.parametrize(("target", "during"), POINTS, ids=[p[1] for p in POINTS])
 def test_a_campaign_killed_mid_write_reruns_to_identical_results(campaign, tmp_path, target, during, jobs):

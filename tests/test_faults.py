@@ -6,7 +6,7 @@ import os
 
 import pytest
 from click.testing import CliRunner
-from conftest import tree_hashes
+from conftest import POOLS, tree_hashes
 from synth import write_simple_run
 
 from fieldtest.cli.main import cli
@@ -248,6 +248,7 @@ def _pool_at_work(tmp_path):
     return proc, out, workers
 
 
+@POOLS
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
 def test_a_killed_pool_worker_fails_no_run(tmp_path):
     import json
@@ -265,6 +266,7 @@ def test_a_killed_pool_worker_fails_no_run(tmp_path):
         assert any("fresh worker" in w for w in json.loads((out / o["run_id"] / "results.json").read_text())["warnings"])
 
 
+@POOLS
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's workers through /proc")
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
 def test_workers_die_with_their_parent(tmp_path, sig):

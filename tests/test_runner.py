@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from conftest import POOLS
 from synth import write_simple_run
 
 from fieldtest.cli.main import cli
@@ -176,6 +177,7 @@ def test_batch_file_errors_exit_2(tmp_path):
     assert result.exit_code == 2 and "unknown key 'campaigns.0.raww'" in result.output
 
 
+@POOLS
 def test_parallel_jobs_and_a_worker_failure(campaign):
     raw, out = campaign
     (raw / "R2" / "posture.csv").write_text("time_s,roll_deg,lateral_mm\n")  # header only
@@ -196,6 +198,7 @@ main()
 """
 
 
+@POOLS
 def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_jobs_1_writes(campaign, tmp_path):
     """The main process of --jobs 2 hands out runs and the campaign step: it imports none of the
     libraries the stages use, and the campaign files come out as --jobs 1 writes them."""
@@ -216,6 +219,7 @@ def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_
     assert (two / "campaign.html").is_file()
 
 
+@POOLS
 @pytest.mark.slow
 def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
     pytest.importorskip("distributed")
