@@ -88,6 +88,55 @@ def _child(path, out, done) -> None:
     done.put((sha256_file(path), sha256_file(out)))
 
 
+def _idle() -> None:
+    """Until the hashing thread has done everything queued before this call."""
+    digest._hasher().submit(lambda: None).result(timeout=60)
+
+
+def test_abandoned_digests_stop_reading_and_are_read_afresh_when_asked_for(tmp_path, monkeypatch):
+    """A queued whole-file digest never starts; the one under way stops at its next read."""
+    monkeypatch.setattr(digest, "_READ", 4096)
+    running, queued = tmp_path / "wheelset.csv", tmp_path / "posture.csv"
+    running.write_bytes(os.urandom(64 * 4096))
+    queued.write_bytes(os.urandom(8 * 4096))
+    real, updates, first, go = hashlib.sha256, [], threading.Event(), threading.Event()
+
+    class Counted:  # every read of a whole-file digest is one update
+        def __init__(self):
+            self._h = real()
+
+        def update(self, data):
+            updates.append(len(data))
+            first.set()
+            go.wait(timeout=60)  # the first read waits here until abandon() has been called
+            self._h.update(data)
+
+        def hexdigest(self):
+            return self._h.hexdigest()
+
+    monkeypatch.setattr(hashlib, "sha256", Counted)
+    hash_soon(running)
+    hash_soon(queued)
+    assert first.wait(timeout=60)  # the digest of `running` is under way, `queued` waits behind it
+    digest.abandon()
+    go.set()
+    _idle()
+    assert len(updates) == 1, f"{len(updates)} reads after abandon(): the digests went on"
+    monkeypatch.setattr(hashlib, "sha256", real)
+    assert sha256_file(running) == _read(running)  # read now, not the abandoned half
+    assert sha256_file(queued) == _read(queued)
+
+
+def test_the_command_line_abandons_the_digests_on_its_way_out(monkeypatch):
+    from fieldtest.cli.main import cli
+
+    calls = []
+    monkeypatch.setattr(digest, "abandon", lambda: calls.append(1))
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--version"])
+    assert stop.value.code == 0 and calls == [1]
+
+
 @POOLS
 def test_a_forked_child_hashes_on_its_own_thread(tmp_path):
     """A digest under way in the parent never finishes in a forked child: the child must not wait for it."""

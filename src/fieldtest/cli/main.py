@@ -19,6 +19,7 @@ from fieldtest.cli.common import (
     verbose_option,
     wait_option,
 )
+from fieldtest.io import digest
 
 
 class Terminated(BaseException):
@@ -69,6 +70,9 @@ class FieldtestGroup(click.Group):
             sys.exit(143)
         finally:
             signal.signal(signal.SIGTERM, previous)
+            # the digests still under way are of no use once the command is done, and Python
+            # would wait for them at exit (a day's raw log: tens of seconds after a Ctrl-C)
+            digest.abandon()
         sys.exit(code if isinstance(code, int) else 0)
 
 

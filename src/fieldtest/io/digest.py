@@ -13,6 +13,10 @@ a stage's lock record gets them without the stage reading its outputs back:
 
 :func:`sha256_file` waits for a digest that is under way. hashlib releases the GIL while it
 hashes, so on a second core the hashing costs the stage nothing.
+
+A process that is about to exit calls :func:`abandon`: Python joins the hashing thread at
+exit, and a whole-file digest still queued or under way (a day's raw log takes tens of
+seconds) would otherwise hold up a Ctrl-C or SIGTERM until it is done.
 """
 
 from __future__ import annotations
@@ -32,10 +36,14 @@ _CHUNK = 1 << 20
 _QUEUED = 64 << 20
 #: Digests remembered for the process.
 _KNOWN_MAX = 1024
+#: Bytes a whole-file digest reads at a time (between two looks at :func:`abandon`).
+_READ = 1 << 20
 
 _lock = threading.Lock()
 _known: collections.OrderedDict[tuple, cf.Future] = collections.OrderedDict()
 _executor: cf.ThreadPoolExecutor | None = None
+#: Bumped by :func:`abandon`: a whole-file digest started before it stops at its next read.
+_generation = 0
 
 
 def _hasher() -> cf.ThreadPoolExecutor:
@@ -47,12 +55,32 @@ def _hasher() -> cf.ThreadPoolExecutor:
         return _executor
 
 
+def _forget_unfinished() -> None:
+    for key in [k for k, f in _known.items() if not f.done()]:
+        del _known[key]
+
+
 def _after_fork() -> None:
     # a forked child has no hashing thread, and the digests under way in its parent never finish in it
     global _executor, _lock
     _executor, _lock = None, threading.Lock()
-    for key in [k for k, f in _known.items() if not f.done()]:
-        del _known[key]
+    _forget_unfinished()
+
+
+def abandon() -> None:
+    """Drop the whole-file digests that are not done: the queued ones never start, the one under
+    way stops at its next read, and a later :func:`sha256_file` reads the file itself.
+
+    For a process about to exit (the command line calls it on its way out, Ctrl-C and SIGTERM
+    included). The chunks a :class:`HashingFile` has handed over are still hashed: they are at
+    most :data:`_QUEUED` bytes behind its writes.
+    """
+    global _generation
+    with _lock:
+        _generation += 1
+        for future in _known.values():
+            future.cancel()  # only a queued one can be cancelled
+        _forget_unfinished()
 
 
 os.register_at_fork(after_in_child=_after_fork)
@@ -88,8 +116,8 @@ def sha256_file(path: Path) -> str:
     if pending is not None:
         try:
             return pending.result()
-        except OSError:
-            pass  # the background read failed: read it here, where the error is the caller's
+        except (OSError, cf.CancelledError):
+            pass  # the background read failed or was abandoned: read it here, where an error is the caller's
     digest = sha256_now(path)
     done: cf.Future = cf.Future()
     done.set_result(digest)
@@ -111,9 +139,17 @@ def hash_soon(path: Path) -> None:
         fh.close()
         return
 
+    generation = _generation
+
     def digest() -> str:
+        h, buf = hashlib.sha256(), bytearray(_READ)
+        view = memoryview(buf)
         with fh:
-            return _hex(hashlib.file_digest(fh, "sha256"))
+            while size := fh.readinto(buf):
+                if generation != _generation:
+                    raise cf.CancelledError(f"the digest of {path} was abandoned")
+                h.update(view[:size])
+        return _hex(h)
 
     _remember(key, _hasher().submit(digest))
 
@@ -169,4 +205,4 @@ class HashingFile(io.RawIOBase):
         _remember(_key(path.stat(), path), _hasher().submit(lambda: _hex(self._h)))
 
 
-__all__ = ["HashingFile", "hash_soon", "sha256_file", "sha256_now"]
+__all__ = ["HashingFile", "abandon", "hash_soon", "sha256_file", "sha256_now"]
