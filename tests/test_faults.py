@@ -105,6 +105,61 @@ def test_a_signal_stops_cleanly_with_its_exit_code(tmp_path, sig, code):
     assert "ingest" not in json.loads(again.stdout)[0]["ran"]  # finished stages were kept
 
 
+#: On PYTHONPATH as sitecustomize: polars' CSV sink blocks in C, where no signal handler can
+#: run, as a day's parse does for a minute or more (a mutex locked twice waits in the kernel,
+#: which restarts the wait after a signal).
+STUCK_SINK = """
+import ctypes, os, pathlib
+import polars
+
+_libc = ctypes.CDLL(None)
+_mutex = ctypes.create_string_buffer(64)
+_libc.pthread_mutex_init(_mutex, None)
+_libc.pthread_mutex_lock(_mutex)
+
+def sink_parquet(self, path, *args, **kwargs):
+    pathlib.Path(os.environ["FIELDTEST_SINK_STARTED"]).touch()
+    _libc.pthread_mutex_lock(_mutex)  # never returns
+
+polars.LazyFrame.sink_parquet = sink_parquet
+"""
+
+
+@pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_during_the_csv_parse_stops_the_command_at_once(tmp_path, sig, code):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "R1", duration_s=20.0)
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(STUCK_SINK)
+    started = tmp_path / "sink-started"
+    env = {**os.environ, "FIELDTEST_SINK_STARTED": str(started),
+           "PYTHONPATH": os.pathsep.join([str(hook), str(Path(__file__).parents[1] / "src")])}
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not started.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert started.exists(), proc.stderr.read() if proc.poll() is not None else "the parse never began"
+    proc.send_signal(getattr(signal, sig))
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail(f"{sig} during the CSV parse did not stop the command: it waited for the parse")
+    assert proc.returncode == code, err
+    assert err.strip().splitlines()[-1].startswith("fieldtest: ") and "Traceback" not in err
+    assert not list(out.rglob(".*.tmp*"))
+
+
 def test_a_cut_short_rerun_leaves_results_marked_running(tmp_path):
     import json
 
