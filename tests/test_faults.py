@@ -105,28 +105,42 @@ def test_a_signal_stops_cleanly_with_its_exit_code(tmp_path, sig, code):
     assert "ingest" not in json.loads(again.stdout)[0]["ran"]  # finished stages were kept
 
 
-#: On PYTHONPATH as sitecustomize: polars' CSV sink blocks in C, where no signal handler can
-#: run, as a day's parse does for a minute or more (a mutex locked twice waits in the kernel,
-#: which restarts the wait after a signal).
-STUCK_SINK = """
+#: On PYTHONPATH as sitecustomize: reading a raw source blocks in C, where no signal handler
+#: can run, as polars' parse of a day's CSV does for a minute or more (a mutex locked twice
+#: waits in the kernel, which restarts the wait after a signal). Both calls that read a whole
+#: raw file: polars' CSV sink and pyarrow's Parquet read (of the raw folder's files only).
+STUCK_READ = """
 import ctypes, os, pathlib
 import polars
+import pyarrow.parquet
 
 _libc = ctypes.CDLL(None)
 _mutex = ctypes.create_string_buffer(64)
 _libc.pthread_mutex_init(_mutex, None)
 _libc.pthread_mutex_lock(_mutex)
 
-def sink_parquet(self, path, *args, **kwargs):
-    pathlib.Path(os.environ["FIELDTEST_SINK_STARTED"]).touch()
+def _stuck():
+    pathlib.Path(os.environ["FIELDTEST_READ_STARTED"]).touch()
     _libc.pthread_mutex_lock(_mutex)  # never returns
 
+def sink_parquet(self, path, *args, **kwargs):
+    _stuck()
+
+_read_table = pyarrow.parquet.read_table
+
+def read_table(source, *args, **kwargs):
+    if str(source).startswith(os.environ["FIELDTEST_RAW"]):
+        _stuck()
+    return _read_table(source, *args, **kwargs)
+
 polars.LazyFrame.sink_parquet = sink_parquet
+pyarrow.parquet.read_table = read_table
 """
 
 
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
 @pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
-def test_a_signal_during_the_csv_parse_stops_the_command_at_once(tmp_path, sig, code):
+def test_a_signal_while_a_raw_file_is_read_stops_the_command_at_once(tmp_path, sig, code, fmt):
     import signal
     import subprocess
     import sys
@@ -134,12 +148,12 @@ def test_a_signal_during_the_csv_parse_stops_the_command_at_once(tmp_path, sig, 
     from pathlib import Path
 
     raw = tmp_path / "raw"
-    write_simple_run(raw / "R1", duration_s=20.0)
+    write_simple_run(raw / "R1", fmt=fmt, duration_s=20.0)
     hook = tmp_path / "hook"
     hook.mkdir()
-    (hook / "sitecustomize.py").write_text(STUCK_SINK)
-    started = tmp_path / "sink-started"
-    env = {**os.environ, "FIELDTEST_SINK_STARTED": str(started),
+    (hook / "sitecustomize.py").write_text(STUCK_READ)
+    started = tmp_path / "read-started"
+    env = {**os.environ, "FIELDTEST_READ_STARTED": str(started), "FIELDTEST_RAW": str(raw),
            "PYTHONPATH": os.pathsep.join([str(hook), str(Path(__file__).parents[1] / "src")])}
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "fieldtest", "run", str(raw), "--out", str(out)]
@@ -147,14 +161,14 @@ def test_a_signal_during_the_csv_parse_stops_the_command_at_once(tmp_path, sig, 
     deadline = time.time() + 120
     while not started.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)
-    assert started.exists(), proc.stderr.read() if proc.poll() is not None else "the parse never began"
+    assert started.exists(), proc.stderr.read() if proc.poll() is not None else "the read never began"
     proc.send_signal(getattr(signal, sig))
     try:
         _, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
-        pytest.fail(f"{sig} during the CSV parse did not stop the command: it waited for the parse")
+        pytest.fail(f"{sig} while the {fmt} source was read did not stop the command: it waited for the read")
     assert proc.returncode == code, err
     assert err.strip().splitlines()[-1].startswith("fieldtest: ") and "Traceback" not in err
     assert not list(out.rglob(".*.tmp*"))

@@ -68,7 +68,7 @@ def _after_fork() -> None:
 
 
 def abandon() -> None:
-    """Drop the whole-file digests that are not done: the queued ones never start, the one under
+    """Drop every digest that is not done: the queued ones never start, a whole-file digest under
     way stops at its next read, and a later :func:`sha256_file` reads the file itself.
 
     For a process about to exit (the command line calls it on its way out, Ctrl-C and SIGTERM

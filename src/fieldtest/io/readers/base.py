@@ -14,12 +14,13 @@ import datetime as dt
 import gc
 import logging
 import sys
+import threading
 import traceback
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple, Protocol
+from typing import NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -62,6 +63,40 @@ class Reader(Protocol):
     """Read the ``wanted`` columns of ``path``; the first one sets the time base when ``spec.time`` is unset."""
 
     def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource: ...
+
+
+T = TypeVar("T")
+
+
+def interruptibly(call: Callable[[], T]) -> T:
+    """``call()`` on a helper thread, while the calling thread waits for it a tenth of a second at a time.
+
+    For a library call that holds on to the thread until a whole file is read (polars'
+    streaming CSV sink, pyarrow's Parquet read): neither returns to Python before it is done,
+    nor can be cancelled, and Python runs a signal's handler only on the main thread, between
+    two bytecodes. Called directly, a Ctrl-C or SIGTERM would wait for the whole file (a
+    minute or more for a day's CSV). The wait is a ``join`` of a tenth of a second at a time,
+    because the kernel may hand the signal to any thread, and only a wait that ends lets the
+    main thread run its handler. So the stack unwinds within a tenth of a second, temporary
+    files go, and the command exits; the helper is a daemon thread, so the exit does not wait
+    for the library. What ``call`` raises is raised here.
+    """
+    result: list[T] = []
+    failed: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            result.append(call())
+        except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+            failed.append(exc)
+
+    helper = threading.Thread(target=work, name="fieldtest-read", daemon=True)
+    helper.start()
+    while helper.is_alive():
+        helper.join(0.1)
+    if failed:
+        raise failed[0]
+    return result[0]
 
 
 def check_file(path: Path, *, source: str) -> None:

@@ -13,12 +13,19 @@ import codecs
 import datetime as dt
 import io
 import re
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldtest.errors import IngestError
-from fieldtest.io.readers.base import EPOCH_MIN_S, TIME_UNITS, check_file, epoch, first_line, missing_column
+from fieldtest.io.readers.base import (
+    EPOCH_MIN_S,
+    TIME_UNITS,
+    check_file,
+    epoch,
+    first_line,
+    interruptibly,
+    missing_column,
+)
 from fieldtest.io.runconfig import SourceSpec
 
 #: A number as text exports write one (either decimal mark); ``fieldtest init`` sniffs with these too.
@@ -264,38 +271,11 @@ def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list
                   *[(pl.col(raw.strip()) * scale + offset).alias(name) for raw, name, scale, offset in conversions]))
     with atomic_path(target) as tmp:
         try:
-            _sink(lf, tmp, metadata)
+            interruptibly(lambda: lf.sink_parquet(tmp, compression="lz4", metadata=metadata))
         except pl.exceptions.PolarsError as exc:
             raise _diagnose(spec, layout, columns, exc) from exc
         _check_nulls(tmp, path, conversions, spec)
     hash_soon(target)  # polars wrote it by name: its digest is read while the stage goes on
-
-
-def _sink(lf, tmp: Path, metadata: dict[str, str]) -> None:
-    """``lf.sink_parquet(tmp)`` on a helper thread, while the calling thread waits for it in ``join``.
-
-    Python runs a signal's handler on the main thread only, between two bytecodes, and polars'
-    streaming sink neither returns to Python before it is done nor can be cancelled: called
-    directly, a Ctrl-C or SIGTERM during a day's log would wait the whole parse (a minute or
-    more). The wait is a ``join`` of a tenth of a second at a time, because the kernel may hand
-    the signal to any thread, and only a wait that ends lets the main thread run its handler.
-    So the stack unwinds within a tenth of a second, the temporary file goes, and the command
-    exits; the helper is a daemon thread, so the exit does not wait for polars.
-    """
-    failed: list[BaseException] = []
-
-    def parse() -> None:
-        try:
-            lf.sink_parquet(tmp, compression="lz4", metadata=metadata)
-        except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
-            failed.append(exc)
-
-    helper = threading.Thread(target=parse, name="fieldtest-csv-parse", daemon=True)
-    helper.start()
-    while helper.is_alive():
-        helper.join(0.1)
-    if failed:
-        raise failed[0]
 
 
 def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:

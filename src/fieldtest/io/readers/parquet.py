@@ -8,7 +8,15 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest.errors import IngestError
-from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_column, numeric_time, seconds_from_stamps
+from fieldtest.io.readers.base import (
+    RawSource,
+    Wanted,
+    first_line,
+    interruptibly,
+    missing_column,
+    numeric_time,
+    seconds_from_stamps,
+)
 from fieldtest.io.runconfig import SourceSpec
 
 
@@ -26,7 +34,7 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
         if column not in schema.names:
             raise missing_column(column, schema.names)
     try:
-        table = pq.read_table(path, columns=columns)
+        table = interruptibly(lambda: pq.read_table(path, columns=columns))
     except (pa.ArrowException, OSError) as exc:
         raise IngestError(f"is a corrupt Parquet file: {first_line(exc)}") from exc
 
