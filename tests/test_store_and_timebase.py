@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -159,6 +160,56 @@ def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_pat
             writer.write(block)
     assert store.HELD.get(path, None) is None
     assert reader.read(["D"], 0, 10)["D"].size == 10
+
+
+def _parquet_reads(monkeypatch) -> list[tuple[str, str]]:
+    """``(file name, how)`` of every Parquet data read from here on: ``whole`` or ``row groups``."""
+    import pyarrow.parquet as pq
+
+    reads: list[tuple[str, str]] = []
+    init, read, read_row_groups = pq.ParquetFile.__init__, pq.ParquetFile.read, pq.ParquetFile.read_row_groups
+
+    def tracked_init(self, source, *args, **kwargs):
+        self._fieldtest_name = Path(str(source)).name
+        init(self, source, *args, **kwargs)
+
+    def tracked_read(self, *args, **kwargs):
+        reads.append((self._fieldtest_name, "whole"))
+        return read(self, *args, **kwargs)
+
+    def tracked_row_groups(self, *args, **kwargs):
+        reads.append((self._fieldtest_name, "row groups"))
+        return read_row_groups(self, *args, **kwargs)
+
+    monkeypatch.setattr(pq.ParquetFile, "__init__", tracked_init)
+    monkeypatch.setattr(pq.ParquetFile, "read", tracked_read)
+    monkeypatch.setattr(pq.ParquetFile, "read_row_groups", tracked_row_groups)
+    return reads
+
+
+def test_a_csv_sources_table_is_read_from_disk_once_and_sync_takes_it_from_memory(tmp_path, monkeypatch):
+    """polars streams a CSV into ingest's Parquet file by name: ingest reads it back whole, once,
+    for its checks, and hands it on; sync reads nothing of it from disk. Beyond the hand-off's
+    budget (both tables together) neither is held, and the checks and sync read them back in blocks."""
+    from fieldtest.io import store
+
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=30.0)
+    ingested = {"wheelset.parquet", "posture.parquet"}
+    reads = _parquet_reads(monkeypatch)
+    assert not process_run(run, tmp_path / "held", stages=("ingest", "sync")).errors
+    assert sorted(r for r in reads if r[0] in ingested) == [("posture.parquet", "whole"), ("wheelset.parquet", "whole")]
+
+    # all or none: each table alone fits this budget, the two together do not
+    sizes = [sum(a.nbytes for a in read_table(tmp_path / "held" / "R1" / "ingest" / n)[0].values()) for n in ingested]
+    for folder, budget in (("apart", max(sizes)), ("spilled", 10_000)):
+        reads.clear()
+        monkeypatch.setattr(store.HELD, "budget_bytes", budget)
+        assert not process_run(run, tmp_path / folder, stages=("ingest", "sync")).errors
+        assert {r for r in reads if r[0] in ingested} == {("posture.parquet", "row groups"),
+                                                          ("wheelset.parquet", "row groups")}, folder
+        for name in ("aligned.parquet", "clock.json"):
+            held, other = (tmp_path / d / "R1" / "sync" / name for d in ("held", folder))
+            assert held.read_bytes() == other.read_bytes(), (folder, name)  # the same result either way
 
 
 @pytest.mark.parametrize("values", [np.linspace(0, 1, 7), np.float32([1.5, np.nan, -2]), np.arange(5, dtype=np.int16),

@@ -222,6 +222,31 @@ def as_read(table) -> dict[str, np.ndarray]:
     return out
 
 
+def hold(paths: list[Path]) -> None:
+    """Read the Parquet artefacts ``paths`` whole into the hand-off (:data:`HELD`), if together they fit its budget.
+
+    For tables a library wrote by name (polars' streaming CSV sink): the later stages of this
+    process then take them from memory, as they take a table written with :func:`write_table`,
+    and each is read from disk once, here. All or none: a run's tables that together pass the
+    budget (a log of a few hours) are read back block by block, and hold nothing.
+    """
+    import pyarrow.parquet as pq
+
+    files = [pq.ParquetFile(path) for path in paths]
+    # each column as NumPy holds it: the width of its Arrow type (booleans as bytes)
+    size = sum(f.metadata.num_rows * max(getattr(field.type, "bit_width", 64) // 8, 1)
+               for f in files for field in f.schema_arrow)
+    if not files or size > HELD.budget_bytes:
+        return
+    for path, f in zip(paths, files, strict=True):
+        table = f.read()
+        arrays = {}
+        for name in table.column_names:
+            arrays[name] = column_array(table.column(name))
+            arrays[name].flags.writeable = False
+        HELD.put(path, arrays, read_table_meta(path))
+
+
 def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Read a Parquet artefact: its columns as arrays and its fieldtest metadata (from memory when held)."""
     import pyarrow.parquet as pq
@@ -282,6 +307,7 @@ __all__ = [
     "atomic_file",
     "atomic_path",
     "dumps_json",
+    "hold",
     "read_json",
     "read_table",
     "read_table_meta",

@@ -20,7 +20,7 @@ from fieldtest.io.digest import sha256_file
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
-from fieldtest.io.store import META_KEY, dumps_json, write_table
+from fieldtest.io.store import META_KEY, dumps_json, hold, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -256,6 +256,8 @@ def run(ctx: RunContext, params: IngestParams) -> StageOutput:
     # arrays are then never held at the same time, which keeps the peak memory of long logs down
     written = [write_source(ctx, source, params) for source in ctx.config.sources
                if params.only is None or source in params.only]
+    # the parser streamed the CSV sources to disk: read back once, here, for the checks and the next stages
+    hold([item.target for item in written if item.spec.format == "csv"])
     for item in written:
         info, warnings = check_source(item, params, memory_mb=ctx.memory_mb)
         quality[item.source] = info

@@ -191,6 +191,7 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
             p_grid, p_valid = p_res.onto(g)
             grid.add({TIME_COLUMN: g, "valid": w_valid & p_valid, **w_grid, **p_grid})
         grid.close()
+        HELD.forget(store.root / "ingest")  # read for the last time: the memory goes to the aligned table
         spikes = dict(p_res.spikes)
         if spikes:
             out.warnings.append("posture: removed " + ", ".join(f"{n} spike(s) in {k}" for k, n in spikes.items()))
