@@ -212,6 +212,23 @@ def test_a_csv_sources_table_is_read_from_disk_once_and_sync_takes_it_from_memor
             assert held.read_bytes() == other.read_bytes(), (folder, name)  # the same result either way
 
 
+def test_hold_takes_only_tables_it_can_size_within_the_budget(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from fieldtest.io import store
+
+    numbers, text = tmp_path / "numbers.parquet", tmp_path / "text.parquet"
+    pq.write_table(pa.table({"time_s": np.arange(100.0), "ok": np.arange(100) % 2 == 0}), numbers)
+    pq.write_table(pa.table({"time_s": np.arange(100.0), "note": ["x"] * 100}), text)
+    store.hold([numbers, text])  # a text column has no size in the metadata: neither is held
+    assert store.HELD.get(numbers, None) is None and store.HELD.get(text, None) is None
+    store.hold([numbers])
+    held, _ = store.HELD.get(numbers, None)
+    assert held["ok"].dtype == bool and not held["time_s"].flags.writeable
+    store.HELD.entries.clear()
+
+
 @pytest.mark.parametrize("values", [np.linspace(0, 1, 7), np.float32([1.5, np.nan, -2]), np.arange(5, dtype=np.int16),
                                     np.array([True, False, True, True, False, False, True, True, True]),
                                     np.arange(10.0)[::2]])

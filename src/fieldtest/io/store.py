@@ -228,23 +228,25 @@ def hold(paths: list[Path]) -> None:
     For tables a library wrote by name (polars' streaming CSV sink): the later stages of this
     process then take them from memory, as they take a table written with :func:`write_table`,
     and each is read from disk once, here. All or none: a run's tables that together pass the
-    budget (a log of a few hours) are read back block by block, and hold nothing.
+    budget (a log of a few hours), or hold a column of no fixed width, are read back block by
+    block, and hold nothing.
     """
     import pyarrow.parquet as pq
 
-    files = [pq.ParquetFile(path) for path in paths]
-    # each column as NumPy holds it: the width of its Arrow type (booleans as bytes)
-    size = sum(f.metadata.num_rows * max(getattr(field.type, "bit_width", 64) // 8, 1)
-               for f in files for field in f.schema_arrow)
-    if not files or size > HELD.budget_bytes:
+    size = 0
+    for path in paths:
+        f = pq.ParquetFile(path)
+        try:  # each column as NumPy holds it: the width of its Arrow type (booleans as bytes)
+            size += f.metadata.num_rows * sum(max(field.type.bit_width // 8, 1) for field in f.schema_arrow)
+        except ValueError:  # a column of no fixed width (text): its size in memory is not known
+            return
+    if not paths or size > HELD.budget_bytes:
         return
-    for path, f in zip(paths, files, strict=True):
-        table = f.read()
-        arrays = {}
-        for name in table.column_names:
-            arrays[name] = column_array(table.column(name))
-            arrays[name].flags.writeable = False
-        HELD.put(path, arrays, read_table_meta(path))
+    for path in paths:
+        arrays, meta = read_table(path)
+        for a in arrays.values():
+            a.flags.writeable = False  # as every held table: a stage cannot change what the next one reads
+        HELD.put(path, arrays, meta)
 
 
 def read_table(path: Path, columns: list[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
