@@ -235,8 +235,14 @@ def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...]
 
 
 def main() -> None:
-    """Console-script entry point."""
-    cli(prog_name="fieldtest")
+    """Console-script entry point: the command, then a quick exit (no teardown of the loaded
+    libraries, about a second; see :mod:`fieldtest.runner.quick_exit`)."""
+    from fieldtest.runner.quick_exit import quick_exit
+
+    try:
+        cli(prog_name="fieldtest")
+    except SystemExit as exc:
+        quick_exit(exc.code)
 
 
 # Command groups in their own modules register themselves on import.

@@ -10,6 +10,9 @@ for ``--jobs 2`` on 8 one-minute runs, but its workers cannot see the parent die
 the forkserver outlives it; not worth that.)
 
 Each worker watches its parent and exits as soon as the parent is gone, however it died.
+A worker that the pool shuts down ends with :func:`~fieldtest.runner.quick_exit.quick_exit`:
+the parent waits for its workers to exit, and the teardown of their libraries would add
+about a second to every ``--jobs`` command.
 """
 
 from __future__ import annotations
@@ -17,20 +20,32 @@ from __future__ import annotations
 import os
 import sys
 import time
+from multiprocessing.context import SpawnContext, SpawnProcess
 
 from fieldtest.errors import ConfigError
+from fieldtest.runner.quick_exit import quick_exit
+
+
+class _QuickExitProcess(SpawnProcess):
+    """A spawned worker that, once its work is done, exits without tearing its libraries down."""
+
+    def run(self) -> None:
+        super().run()
+        quick_exit(0)  # only after a normal end: an error still takes the interpreter's own way out
+
+
+class _QuickExitContext(SpawnContext):
+    Process = _QuickExitProcess
 
 
 def _context():
-    import multiprocessing
-
     # The pool's semaphores are registered with multiprocessing's resource tracker, a process
     # that outlives a SIGKILLed parent, frees them, and then warns that it had to. It is started
     # with this process's -W options: the freeing stays, the warning goes.
     quiet = "ignore:resource_tracker:UserWarning"
     if quiet not in sys.warnoptions:
         sys.warnoptions.append(quiet)
-    return multiprocessing.get_context("spawn")
+    return _QuickExitContext()
 
 
 def cores() -> int:

@@ -1,0 +1,30 @@
+"""A task for a pool worker that leaves marks of how the worker ends (tests/test_exit.py)."""
+
+from __future__ import annotations
+
+import atexit
+import os
+
+
+class _Teardown:
+    """Says so in ``path`` when the interpreter tears this module down."""
+
+    def __init__(self, path: str) -> None:
+        self.path, self.open = path, open  # late in the teardown, builtins are gone
+
+    def __del__(self) -> None:
+        with self.open(self.path, "a") as fh:
+            fh.write("module teardown\n")
+
+
+def _append(path: str, line: str) -> None:
+    with open(path, "a") as fh:
+        fh.write(line + "\n")
+
+
+def leave_marks(path: str) -> int:
+    """In a worker: an atexit function and a module-level object that mark ``path`` at exit."""
+    global KEEP
+    atexit.register(_append, path, "atexit")
+    KEEP = _Teardown(path)
+    return os.getpid()
