@@ -28,10 +28,14 @@ run: $(VENV)/.installed-run
 ## make test: install with the test extras, check the layer contracts, run the suite on one
 ## worker per core, up to TEST_WORKERS (pytest-xdist; the tests that start process pools, in
 ## the group `process_pools`, all go to one worker, one after another)
+## The suite starts some hundreds of fieldtest commands. Their compiled bytecode is kept in
+## $(VENV)/pycache, never beside the sources, even where PYTHONDONTWRITEBYTECODE is set:
+## otherwise each command compiles fieldtest's modules again (about 0.4 s).
 TEST_WORKERS ?= 4
+BYTECODE := env -u PYTHONDONTWRITEBYTECODE PYTHONPYCACHEPREFIX=$(abspath $(VENV))/pycache
 test: $(VENV)/.installed-test
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup
+	$(BYTECODE) $(BIN)/python -m pytest -n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
 ## (notebook, CSV floor, PDF, --jobs 2 with the machine's ceiling for two processes), every

@@ -12,7 +12,6 @@ medians. The baseline reads the catman export's plain-CSV twin when it predates
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _baseline import baseline_src  # noqa: E402
+from _timing import command_env  # noqa: E402
 
 TIME_INGEST = """
 import sys, time
@@ -59,9 +59,7 @@ def _catman(csv_run: Path, target: Path) -> Path:
 
 
 def _time(run: Path, out: Path, src: Path | None) -> float:
-    env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = str(src)
+    env = command_env(src)
     done = subprocess.run([sys.executable, "-c", TIME_INGEST, str(run), str(out)], env=env, check=True,
                           capture_output=True, text=True)
     return float(done.stdout.strip().splitlines()[-1])

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import statistics
 import subprocess
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_time  # noqa: E402
+from _timing import command_env, median_time  # noqa: E402
 
 
 def main() -> None:
@@ -110,7 +109,7 @@ def side_by_side(duration_s: float, repeats: int) -> None:
     from fieldtest.sim.scenario import Scenario
 
     here = Path(__file__).parent
-    env = {**os.environ, "PYTHONPATH": str(here.parent / "src")}
+    env = command_env(here.parent / "src")
     rows: dict[str, list[float]] = {k: [] for k in ("fieldtest", "analysis", "report", "notebook", "floor", "pdf")}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -129,7 +128,7 @@ def side_by_side(duration_s: float, repeats: int) -> None:
             rows["analysis"].append(sum(e["seconds"] for name, e in stages.items() if name != "report"))
             rows["notebook"].append(_timed(lambda: subprocess.run(
                 [sys.executable, str(here / "notebook_baseline.py"), str(run_dir), str(root / "notebook")],
-                check=True, capture_output=True)))
+                env=env, check=True, capture_output=True)))
             rows["floor"].append(_timed(lambda: [pacsv.read_csv(f) for f in files]))
             doc = run_document(out / "HOUR")
             rows["pdf"].append(_timed(lambda: render_pdf(doc)))

@@ -11,7 +11,6 @@ pair) is what the machine gives two processes, the ceiling of any --jobs 2 speed
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import statistics
 import subprocess
@@ -24,7 +23,7 @@ from fieldtest.runner.simulate import simulate_to
 from fieldtest.sim.scenario import Scenario
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_time  # noqa: E402
+from _timing import command_env, median_time  # noqa: E402
 
 
 def main() -> None:
@@ -36,7 +35,7 @@ def main() -> None:
     parser.add_argument("--capacity", action="store_true",
                         help="also time two --jobs 1 commands at once: the most --jobs 2 can gain on this machine")
     args = parser.parse_args()
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent / "src")}
+    env = command_env(Path(__file__).resolve().parent.parent / "src")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         for i in range(args.runs):
