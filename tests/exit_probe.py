@@ -1,4 +1,4 @@
-"""A task for a pool worker that leaves marks of how the worker ends (tests/test_exit.py)."""
+"""Marks of how a process ends (an atexit function, a module torn down), for tests/test_exit.py."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def _append(path: str, line: str) -> None:
 
 
 def leave_marks(path: str) -> int:
-    """In a worker: an atexit function and a module-level object that mark ``path`` at exit."""
+    """An atexit function and a module-level object that mark ``path`` when the process ends."""
     global KEEP
     atexit.register(_append, path, "atexit")
     KEEP = _Teardown(path)

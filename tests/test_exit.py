@@ -12,26 +12,20 @@ import pytest
 from conftest import POOLS
 
 SRC = str(Path(__file__).parents[1] / "src")
+#: fieldtest's sources and this folder (for exit_probe), for the programs these tests start
+PATH = os.pathsep.join([SRC, str(Path(__file__).parent)])
 
-#: A program that leaves work for exit: an atexit function, a thread that is no daemon, output
-#: still in stdout's buffer, and an object that says so when the interpreter tears its module down.
+#: A program that leaves work for exit: the marks of :func:`exit_probe.leave_marks` (an atexit
+#: function, and an object that says so when its module is torn down), a thread that is no
+#: daemon, and output still in stdout's buffer.
 PROGRAM = """
-import atexit, sys, threading, time
+import sys, threading, time
 from pathlib import Path
+from exit_probe import leave_marks
 from fieldtest.runner.quick_exit import quick_exit
 
 log = Path(sys.argv[1])
-
-class Teardown:
-    def __init__(self, path):
-        self.path, self.open = path, open  # late in the teardown, builtins are gone
-
-    def __del__(self):
-        with self.open(self.path, "a") as fh:
-            fh.write("module teardown\\n")
-
-KEEP = Teardown(str(log))
-atexit.register(lambda: log.open("a").write("atexit\\n"))
+leave_marks(str(log))
 
 def late():
     time.sleep(0.3)
@@ -48,7 +42,7 @@ def _run(tmp_path: Path, code: str = "3", exit: str = "quick_exit") -> tuple[sub
     log = tmp_path / "log.txt"
     program = textwrap.dedent(PROGRAM).format(code=code, exit=exit)
     done = subprocess.run([sys.executable, "-c", program, str(log)], capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": SRC}, timeout=60)
+                          env={**os.environ, "PYTHONPATH": PATH}, timeout=60)
     return done, log.read_text().splitlines() if log.is_file() else []
 
 
