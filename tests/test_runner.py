@@ -220,6 +220,32 @@ def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_
 
 
 @POOLS
+@pytest.mark.parametrize("threads", [1, 2])
+def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(monkeypatch, threads):
+    """Each worker of --jobs N gets the cores it has to itself for its libraries' thread pools
+    (without this, every library in every worker starts one thread per core); a setting of the
+    user's own is kept, and the parent's environment is left as it was."""
+    import pool_probe
+
+    from fieldtest.runner import pool
+
+    for name in pool.THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    before = dict(os.environ)
+    executor, close = pool.executor(2, None, threads=threads)
+    try:
+        seen = executor.submit(pool_probe.thread_pools, pool.THREAD_VARIABLES).result(timeout=300)
+    finally:
+        close()
+    assert seen["env"] == {"OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads),
+                           "MKL_NUM_THREADS": "3", "POLARS_MAX_THREADS": str(threads)}
+    assert (seen["polars"], seen["arrow"]) == (threads, threads)
+    assert seen["openblas"] in (threads, None)  # None: no OpenBLAS found to ask
+    assert dict(os.environ) == before
+
+
+@POOLS
 @pytest.mark.slow
 def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
     pytest.importorskip("distributed")

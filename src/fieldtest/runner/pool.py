@@ -9,6 +9,14 @@ the stage modules on first use), and the campaign step after the runs goes to a 
 for ``--jobs 2`` on 8 one-minute runs, but its workers cannot see the parent die, because
 the forkserver outlives it; not worth that.)
 
+Each worker's libraries size their thread pools to the cores the worker has to itself
+(``cores // jobs``, the ``threads`` a run gets): OpenBLAS, OpenMP, Arrow and polars would
+otherwise each start one thread per core in every worker, and two workers on two cores
+would run four busy threads and slow each other down. Their environment variables
+(:data:`THREAD_VARIABLES`) are set for the worker as it starts; one the user has set is kept.
+(Dask's workers set the BLAS and OpenMP ones to 1 themselves; a local Dask cluster gets
+polars' too.)
+
 Each worker watches its parent and exits as soon as the parent is gone, however it died.
 A worker that the pool shuts down ends with :func:`~fieldtest.runner.quick_exit.quick_exit`:
 the parent waits for its workers to exit, and the teardown of their libraries would add
@@ -17,35 +25,71 @@ about a second to every ``--jobs`` command.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
+from collections.abc import Iterator
 from multiprocessing.context import SpawnContext, SpawnProcess
 
 from fieldtest.errors import ConfigError
 from fieldtest.runner.quick_exit import quick_exit
 
+#: The variables that size the thread pools of a worker's libraries: OpenMP (and Arrow's CPU
+#: pool, which reads it), OpenBLAS, MKL and polars. Each is read once, when its library loads.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "POLARS_MAX_THREADS")
 
-class _QuickExitProcess(SpawnProcess):
-    """A spawned worker that, once its work is done, exits without tearing its libraries down."""
+
+def _thread_environment(threads: int) -> dict[str, str]:
+    """:data:`THREAD_VARIABLES` at ``threads``, but for those the user has set."""
+    return {name: str(threads) for name in THREAD_VARIABLES if name not in os.environ}
+
+
+@contextlib.contextmanager
+def _thread_limits(threads: int) -> Iterator[None]:
+    """This process's environment with :func:`_thread_environment` added, while a worker is started."""
+    added = _thread_environment(threads)
+    os.environ.update(added)  # a spawned process starts with this process's environment
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+class _WorkerProcess(SpawnProcess):
+    """A spawned worker whose libraries use ``threads`` threads, and that, once its work is done,
+    exits without tearing its libraries down."""
+
+    threads = 1
+
+    def start(self) -> None:
+        with _thread_limits(self.threads):
+            super().start()
 
     def run(self) -> None:
         super().run()
         quick_exit(0)  # only after a normal end: an error still takes the interpreter's own way out
 
 
-class _QuickExitContext(SpawnContext):
-    Process = _QuickExitProcess
+class _WorkerContext(SpawnContext):
+    def __init__(self, threads: int) -> None:
+        self.threads = threads
+
+    def Process(self, *args, **kwargs) -> _WorkerProcess:  # noqa: N802 (the name multiprocessing calls)
+        process = _WorkerProcess(*args, **kwargs)
+        process.threads = self.threads
+        return process
 
 
-def _context():
+def _context(threads: int):
     # The pool's semaphores are registered with multiprocessing's resource tracker, a process
     # that outlives a SIGKILLed parent, frees them, and then warns that it had to. It is started
     # with this process's -W options: the freeing stays, the warning goes.
     quiet = "ignore:resource_tracker:UserWarning"
     if quiet not in sys.warnoptions:
         sys.warnoptions.append(quiet)
-    return _QuickExitContext()
+    return _WorkerContext(threads)
 
 
 def cores() -> int:
@@ -53,8 +97,11 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def executor(jobs: int, scheduler: str | None):
-    """A concurrent.futures executor and the function that closes it (``interrupted=True``: at once)."""
+def executor(jobs: int, scheduler: str | None, *, threads: int = 1):
+    """A concurrent.futures executor and the function that closes it (``interrupted=True``: at once).
+
+    ``threads``: the cores each worker of a local pool has to itself, for its libraries' thread pools.
+    """
     if scheduler:
         try:
             from distributed import Client, LocalCluster
@@ -62,14 +109,14 @@ def executor(jobs: int, scheduler: str | None):
             raise ConfigError("--scheduler needs Dask: pip install 'fieldtest[dask]'") from exc
         if scheduler == "local":
             cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=None, env=_thread_environment(1))
             client = Client(cluster)
             return client.get_executor(), lambda **_: (client.close(), cluster.close())
         client = Client(scheduler)
         return client.get_executor(), lambda **_: client.close()
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(), initializer=_die_with_parent,
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(threads), initializer=_die_with_parent,
                                initargs=(os.getpid(),))
 
     def close(*, interrupted: bool = False) -> None:

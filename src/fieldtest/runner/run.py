@@ -370,7 +370,7 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
     from concurrent.futures.process import BrokenProcessPool
 
     lost = []
-    executor, close = pool.executor(jobs, scheduler)
+    executor, close = pool.executor(jobs, scheduler, threads=kwargs.get("threads", 1))
     interrupted, then_ran = False, False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
