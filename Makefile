@@ -38,7 +38,7 @@ test: $(VENV)/.installed-test
 	$(BYTECODE) $(BIN)/python -m pytest -n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
-## (notebook, CSV floor, PDF, --jobs 2 with the machine's ceiling for two processes), every
+## (notebook, CSV floor, PDF, --jobs 2 beside two --jobs 1 commands at once), every
 ## results.json number against the last commit that changed a number on purpose
 ## (NUMBERS_BASELINE: the dominant frequency's resonance fit), and ingest of every format
 ## beside the commit before the readers package (BENCH_BASELINE)

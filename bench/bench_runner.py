@@ -5,7 +5,8 @@ timing is the whole ``fieldtest run`` command in a fresh process, as a user star
 (imports and pool start-up included); --jobs 1 and --jobs 2 alternate, and each figure is
 the median of REPEATS. The machine is shared, so read ratios, not seconds. With --capacity,
 each round also runs two --jobs 1 commands at once (into two folders): 2 × (--jobs 1) / (the
-pair) is what the machine gives two processes, the ceiling of any --jobs 2 speed-up.
+pair) is what the machine gives two whole processes that each run their libraries' thread
+pools at one thread per core (a --jobs 2 worker runs them at its share of the cores).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--pdf", action="store_true", help="include the PDF reports")
     parser.add_argument("--capacity", action="store_true",
-                        help="also time two --jobs 1 commands at once: the most --jobs 2 can gain on this machine")
+                        help="also time two --jobs 1 commands at once: what two whole processes get from this machine")
     args = parser.parse_args()
     env = command_env(Path(__file__).resolve().parent.parent / "src")
     with tempfile.TemporaryDirectory() as tmp:
@@ -79,11 +80,11 @@ def main() -> None:
     print(f"cold run, --jobs 1     {t1:8.2f} s   ({min(times[1]):.2f}–{max(times[1]):.2f})")
     print(f"cold run, --jobs 2     {t2:8.2f} s   ({min(times[2]):.2f}–{max(times[2]):.2f})   speed-up {t1 / t2:.2f}x")
     if times["pair"]:
-        # two independent commands share nothing but the machine: twice the work in this time
-        # is the most any --jobs 2 can get from it
+        # two independent commands share nothing but the machine (each runs a thread per core
+        # in its libraries' pools): what two whole processes get from it
         tp = statistics.median(times["pair"])
         print(f"two --jobs 1 at once   {tp:8.2f} s   ({min(times['pair']):.2f}–{max(times['pair']):.2f})   "
-              f"the machine's ceiling for two processes {2 * t1 / tp:.2f}x")
+              f"two processes at once {2 * t1 / tp:.2f}x")
     print(f"warm re-run, unchanged {warm:8.2f} s   {warm / t1:.1%} of the cold run")
 
 
