@@ -247,6 +247,24 @@ def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(monkeypat
 
 @POOLS
 @pytest.mark.slow
+def test_a_local_dask_clusters_workers_get_one_thread_per_library(monkeypatch):
+    pytest.importorskip("distributed")
+    from fieldtest.runner import pool
+
+    for name in pool.THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's own: kept
+    executor, close = pool.executor(1, "local")
+    try:
+        seen = {name: executor.submit(os.getenv, name).result(timeout=300) for name in pool.THREAD_VARIABLES}
+    finally:
+        close()
+    assert seen == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "3",
+                    "POLARS_MAX_THREADS": "1"}
+
+
+@POOLS
+@pytest.mark.slow
 def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
     pytest.importorskip("distributed")
     raw, out = campaign

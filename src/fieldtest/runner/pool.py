@@ -7,7 +7,9 @@ are paid once per worker, not per run. The parent imports none of them (the regi
 the stage modules on first use), and the campaign step after the runs goes to a worker too.
 (A forkserver that imports once and forks every worker was measured: 1.45× instead of 1.30×
 for ``--jobs 2`` on 8 one-minute runs, but its workers cannot see the parent die, because
-the forkserver outlives it; not worth that.)
+the forkserver outlives it, held open by its own children; not worth that. Tried again at
+6b97088, each worker watching the first parent through a pidfd: no faster than spawning,
+because its one import runs on one core while the other waits.)
 
 Each worker's libraries size their thread pools to the cores the worker has to itself
 (``cores // jobs``, the ``threads`` a run gets): OpenBLAS, OpenMP, Arrow and polars would
