@@ -219,9 +219,21 @@ def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_
     assert (two / "campaign.html").is_file()
 
 
+@pytest.fixture
+def user_threads(monkeypatch):
+    """None of the thread-pool variables set, but the user's own MKL_NUM_THREADS=3; gives the
+    variables a worker must see for a number of threads."""
+    from fieldtest.runner import pool
+
+    for name in pool.THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    return lambda threads: {**dict.fromkeys(pool.THREAD_VARIABLES, str(threads)), "MKL_NUM_THREADS": "3"}
+
+
 @POOLS
 @pytest.mark.parametrize("threads", [1, 2])
-def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(monkeypatch, threads):
+def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(user_threads, threads):
     """Each worker of --jobs N gets the cores it has to itself for its libraries' thread pools
     (without this, every library in every worker starts one thread per core); a setting of the
     user's own is kept, and the parent's environment is left as it was."""
@@ -229,17 +241,13 @@ def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(monkeypat
 
     from fieldtest.runner import pool
 
-    for name in pool.THREAD_VARIABLES:
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("MKL_NUM_THREADS", "3")
     before = dict(os.environ)
     executor, close = pool.executor(2, None, threads=threads)
     try:
         seen = executor.submit(pool_probe.thread_pools, pool.THREAD_VARIABLES).result(timeout=300)
     finally:
         close()
-    assert seen["env"] == {"OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads),
-                           "MKL_NUM_THREADS": "3", "POLARS_MAX_THREADS": str(threads)}
+    assert seen["env"] == user_threads(threads)
     assert (seen["polars"], seen["arrow"]) == (threads, threads)
     assert seen["openblas"] in (threads, None)  # None: no OpenBLAS found to ask
     assert dict(os.environ) == before
@@ -247,20 +255,16 @@ def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(monkeypat
 
 @POOLS
 @pytest.mark.slow
-def test_a_local_dask_clusters_workers_get_one_thread_per_library(monkeypatch):
+def test_a_local_dask_clusters_workers_get_one_thread_per_library(user_threads):
     pytest.importorskip("distributed")
     from fieldtest.runner import pool
 
-    for name in pool.THREAD_VARIABLES:
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's own: kept
     executor, close = pool.executor(1, "local")
     try:
         seen = {name: executor.submit(os.getenv, name).result(timeout=300) for name in pool.THREAD_VARIABLES}
     finally:
         close()
-    assert seen == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "3",
-                    "POLARS_MAX_THREADS": "1"}
+    assert seen == user_threads(1)
 
 
 @POOLS
