@@ -147,6 +147,21 @@ def test_welch_psd_integrates_to_the_variance():
     assert np.trapezoid(psd.amplitude, psd.freq_hz) == pytest.approx(1.0, rel=0.05)
 
 
+@pytest.mark.parametrize("seconds", [600.0, 75.3, 0.4])
+def test_welch_psd_is_scipys_welch_with_a_linear_detrend(seconds):
+    from scipy import fft, signal
+
+    fs = 260.0
+    rng = np.random.default_rng(11)
+    n = int(seconds * fs)
+    x = np.cumsum(rng.standard_normal(n)) * 0.01 + rng.standard_normal(n) + 0.002 * np.arange(n)  # drift and trend
+    psd = welch_psd(x, sfreq_hz=fs, segment_s=60.0)
+    nperseg = min(n, int(60.0 * fs))
+    f, want = signal.welch(x, fs=fs, nperseg=nperseg, nfft=fft.next_fast_len(nperseg, real=True), detrend="linear")
+    np.testing.assert_array_equal(psd.freq_hz, f)
+    np.testing.assert_allclose(psd.amplitude, want, rtol=1e-11, atol=0)
+
+
 def _resonance(f0: float, zeta: float, rng, *, fs: float = 260.0, duration_s: float = 180.0, red: float = 0.0):
     """A mode of natural frequency f0 and damping ζ driven by white noise; optionally low-frequency wind on top."""
     from scipy import signal

@@ -127,16 +127,26 @@ def amplitude_spectrum(x: np.ndarray, *, sfreq_hz: float, window: str = "hann") 
     return Spectrum(sp_fft.rfftfreq(nfft, d=1.0 / sfreq_hz), spec)
 
 
-def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spectrum:
-    """Welch power spectral density (unit²/Hz) for long records, Hann segments with 50 % overlap.
-
-    Each segment loses its own mean and linear trend, which also removes the record's.
-    """
+def segment_psds(x: np.ndarray, *, sfreq_hz: float, segment_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies and the PSD of each Hann segment (50 % overlap, linear trend removed), K × F."""
     x = np.asarray(x, dtype=float)
     nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
     nfft = sp_fft.next_fast_len(nperseg, real=True)
-    f, p = sp_signal.welch(x, fs=sfreq_hz, nperseg=nperseg, nfft=nfft, detrend=detrend)
-    return Spectrum(f, p)
+    f, _, psds = sp_signal.spectrogram(x, fs=sfreq_hz, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
+                                       nfft=nfft, detrend=detrend, scaling="density", mode="psd")
+    return f, psds.T
+
+
+def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spectrum:
+    """Welch power spectral density (unit²/Hz) for long records, Hann segments with 50 % overlap.
+
+    Each segment loses its own mean and linear trend, which also removes the record's. This
+    is ``scipy.signal.welch`` with ``detrend="linear"`` (to rounding), as the mean of
+    :func:`segment_psds`: scipy's ``welch`` calls a detrend function once per segment, its
+    ``spectrogram`` once for all of them, which on an hour's record is half the time.
+    """
+    f, psds = segment_psds(x, sfreq_hz=sfreq_hz, segment_s=segment_s)
+    return Spectrum(f, psds.mean(axis=0))
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy import fft as sp_fft
 from scipy import optimize, stats
-from scipy import signal as sp_signal
 
-from fieldtest.core.dsp import detrend
+from fieldtest.core.dsp import segment_psds
 from fieldtest.errors import SignalError
 
 
@@ -59,16 +57,6 @@ class SpectralPeak:
 def segment_length_s(duration_s: float, preferred_s: float = 20.0) -> float:
     """The Welch segment for a record: ``preferred_s``, but short enough for seven half-overlapping segments."""
     return min(preferred_s, duration_s / 4)
-
-
-def segment_psds(x: np.ndarray, *, sfreq_hz: float, segment_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies and the PSD of each Hann segment (50 % overlap, linear trend removed), K × F."""
-    x = np.asarray(x, dtype=float)
-    nperseg = int(min(x.size, max(16, round(segment_s * sfreq_hz))))
-    nfft = sp_fft.next_fast_len(nperseg, real=True)
-    f, _, S = sp_signal.spectrogram(x, fs=sfreq_hz, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
-                                    nfft=nfft, detrend=detrend, scaling="density", mode="psd")
-    return f, S.T
 
 
 def _interior_maxima(p: np.ndarray, lo: int, hi: int) -> np.ndarray:

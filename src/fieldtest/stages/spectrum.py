@@ -6,12 +6,11 @@ import numpy as np
 
 from fieldtest.core.blocks import block_rows, spans
 from fieldtest.core.clean import bridge
-from fieldtest.core.dsp import Spectrum, amplitude_spectrum, welch_psd
+from fieldtest.core.dsp import Spectrum, amplitude_spectrum, segment_psds, welch_psd
 from fieldtest.core.spectral_peak import (
     band_bins,
     peak_of_segments,
     segment_length_s,
-    segment_psds,
     spectral_peak,
 )
 from fieldtest.io.blocks import TableReader
