@@ -90,7 +90,7 @@ def _child(path, out, done) -> None:
 
 def _idle() -> None:
     """Until the hashing thread has done everything queued before this call."""
-    digest._hasher().submit(lambda: None).result(timeout=60)
+    digest._HASHING.submit(lambda: None).result(timeout=60)
 
 
 def test_abandoned_digests_stop_reading_and_are_read_afresh_when_asked_for(tmp_path, monkeypatch):
@@ -143,7 +143,7 @@ def test_a_forked_child_hashes_on_its_own_thread(tmp_path):
     path = tmp_path / "raw.csv"
     path.write_bytes(b"time_s,x\n" * 100_000)
     gate = threading.Event()
-    digest._hasher().submit(gate.wait)  # the parent's hashing thread is busy ...
+    digest._HASHING.submit(gate.wait)  # the parent's hashing thread is busy ...
     hash_soon(path)  # ... so this digest is still queued when the child is forked
     ctx = multiprocessing.get_context("fork")
     done = ctx.Queue()

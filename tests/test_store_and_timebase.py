@@ -162,6 +162,61 @@ def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_pat
     assert reader.read(["D"], 0, 10)["D"].size == 10
 
 
+def _blocks_of(rows: int, n: int):
+    rng = np.random.default_rng(1)
+    return [{"time_s": np.arange(k * rows, (k + 1) * rows) / 260.0, "D": rng.standard_normal(rows)} for k in range(n)]
+
+
+def test_a_table_in_blocks_goes_to_the_disk_while_it_is_written_and_is_fsynced_whole_at_close(tmp_path, monkeypatch):
+    """The blocks written so far are fsynced on the fsync thread as the next ones are computed, so
+    the fsync that closes the table waits for its last blocks only; that one still comes, on the
+    writing thread, of the complete file, before it takes the table's name."""
+    import os
+    import threading
+    import time
+
+    from fieldtest.io.blocks import TableWriter
+
+    fsyncs, real = [], os.fsync
+
+    def fsync(fd):
+        fsyncs.append((threading.current_thread().name, os.fstat(fd).st_size))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    path = tmp_path / "sync" / "aligned.parquet"
+    with TableWriter(path, {}) as writer:
+        for block in _blocks_of(50_000, 4):
+            writer.write(block)
+            time.sleep(0.05)  # the stage computing its next block
+        assert not path.exists()
+    behind = [size for name, size in fsyncs if name.startswith("fieldtest-fsync")]
+    assert behind and 0 < behind[0] < path.stat().st_size
+    assert fsyncs[-1] == (threading.main_thread().name, path.stat().st_size)
+
+
+def test_a_disk_error_of_a_block_written_behind_fails_the_table_and_leaves_no_file(tmp_path, monkeypatch):
+    import errno
+    import os
+    import threading
+
+    from fieldtest.io.blocks import TableWriter
+
+    real = os.fsync
+
+    def fsync(fd):
+        if threading.current_thread().name.startswith("fieldtest-fsync"):
+            raise OSError(errno.EIO, "Input/output error")
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    path = tmp_path / "filter" / "filtered.parquet"
+    with pytest.raises(OSError, match="Input/output error"), TableWriter(path, {}) as writer:
+        for block in _blocks_of(20_000, 3):
+            writer.write(block)
+    assert list(path.parent.iterdir()) == []
+
+
 def _parquet_reads(monkeypatch) -> list[tuple[str, str]]:
     """``(file name, how)`` of every Parquet data read from here on: ``whole`` or ``row groups``."""
     import pyarrow.parquet as pq

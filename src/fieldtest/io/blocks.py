@@ -12,8 +12,10 @@ the block size is there to bound.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import contextlib
 import json
+import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -22,11 +24,23 @@ import numpy as np
 
 from fieldtest.errors import StageError
 from fieldtest.io.arrow import arrow_table, column_array
-from fieldtest.io.store import HELD, META_KEY, as_read, atomic_file, dumps_json, read_table_meta, write_table
+from fieldtest.io.store import (
+    HELD,
+    META_KEY,
+    as_read,
+    atomic_file,
+    dumps_json,
+    read_table_meta,
+    write_table,
+)
+from fieldtest.io.worker_thread import WorkerThread
 
 #: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
 #: block read touches little more than it needs.
 ROW_GROUP = 2**17
+
+#: The thread for the fsyncs of tables still being written (it waits on the disk, not the CPU).
+_DISK = WorkerThread("fieldtest-fsync")
 
 
 class TableReader:
@@ -107,6 +121,8 @@ class TableWriter:
         self.n_rows = 0
         self._held: list[dict[str, np.ndarray]] | None = []  # copies of the blocks, while they fit HELD's budget
         self._held_bytes = 0
+        self._fh = None
+        self._flushing: cf.Future | None = None
 
     def __enter__(self) -> TableWriter:
         return self
@@ -125,14 +141,15 @@ class TableWriter:
     def _open(self, first: dict[str, np.ndarray]) -> None:
         import pyarrow.parquet as pq
 
-        fh = self._stack.enter_context(atomic_file(self.path, hashed=self.hashed))
+        self._fh = self._stack.enter_context(atomic_file(self.path, hashed=self.hashed))
         # the fieldtest metadata goes into the footer at close, once the stage has completed it
-        self._writer = pq.ParquetWriter(fh, arrow_table(first).schema, compression="lz4", use_dictionary=False)
+        self._writer = pq.ParquetWriter(self._fh, arrow_table(first).schema, compression="lz4", use_dictionary=False)
         self._append(first)
 
     def _append(self, cols: dict[str, np.ndarray]) -> None:
         table = arrow_table(cols)
         self._writer.write_table(table, row_group_size=ROW_GROUP)
+        self._write_behind()
         if self._held is not None:
             self._held_bytes += sum(a.nbytes for a in cols.values())
             if self._held_bytes <= HELD.budget_bytes:
@@ -140,8 +157,30 @@ class TableWriter:
             else:
                 self._held = None  # too large to hand on: later stages read it back in blocks
 
+    def _write_behind(self) -> None:
+        """Start putting the blocks written so far on the disk, on the fsync thread, while the stage goes on.
+
+        The fsync with which :func:`~fieldtest.io.store.atomic_file` closes the table (its
+        durability, unchanged) then waits for the last blocks only, not for the whole table.
+        One fsync at a time: a block written while one runs goes with the next.
+        """
+        if self._flushing is not None and not self._flushing.done():
+            return
+        if self._flushing is not None:
+            self._flushing.result()  # a disk error is reported once: here, not lost to the fsync at close
+        self._fh.flush()
+        self._flushing = _DISK.submit(os.fsync, self._fh.fileno())
+
+    def _settled(self) -> None:
+        """Wait for the fsync under way (the file must not close under it); raise its error."""
+        flushing, self._flushing = self._flushing, None
+        if flushing is not None:
+            flushing.result()
+
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None:
+            with contextlib.suppress(OSError):
+                self._settled()
             if self._writer is not None:
                 self._writer.close()
             self._stack.__exit__(exc_type, exc, tb)  # atomic_file sees the error: it removes the temporary file
@@ -153,6 +192,7 @@ class TableWriter:
             meta_json = dumps_json(self.meta)
             self._writer.add_key_value_metadata({META_KEY.decode(): meta_json})
             self._writer.close()
+            self._settled()  # before atomic_file's own fsync, and before it closes the file
         if self._held:
             blocks, self._held = self._held, None
             arrays = {}

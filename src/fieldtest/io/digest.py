@@ -30,6 +30,8 @@ import threading
 from pathlib import Path
 from typing import BinaryIO
 
+from fieldtest.io.worker_thread import WorkerThread
+
 #: Bytes gathered before they go to the hashing thread (fewer, larger hand-overs).
 _CHUNK = 1 << 20
 #: Written bytes a :class:`HashingFile` lets wait for the hashing thread before a write waits.
@@ -41,18 +43,10 @@ _READ = 1 << 20
 
 _lock = threading.Lock()
 _known: collections.OrderedDict[tuple, cf.Future] = collections.OrderedDict()
-_executor: cf.ThreadPoolExecutor | None = None
+#: The process's hashing thread: one, so the chunks of a file are hashed in order.
+_HASHING = WorkerThread("fieldtest-sha256")
 #: Bumped by :func:`abandon`: a whole-file digest started before it stops at its next read.
 _generation = 0
-
-
-def _hasher() -> cf.ThreadPoolExecutor:
-    """The process's hashing thread: one worker, so the chunks of a file are hashed in order."""
-    global _executor
-    with _lock:
-        if _executor is None:
-            _executor = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="fieldtest-sha256")
-        return _executor
 
 
 def _forget_unfinished() -> None:
@@ -61,9 +55,9 @@ def _forget_unfinished() -> None:
 
 
 def _after_fork() -> None:
-    # a forked child has no hashing thread, and the digests under way in its parent never finish in it
-    global _executor, _lock
-    _executor, _lock = None, threading.Lock()
+    # the digests under way in a forked child's parent never finish in it (WorkerThread starts its own thread)
+    global _lock
+    _lock = threading.Lock()
     _forget_unfinished()
 
 
@@ -151,7 +145,7 @@ def hash_soon(path: Path) -> None:
                 h.update(view[:size])
         return _hex(h)
 
-    _remember(key, _hasher().submit(digest))
+    _remember(key, _HASHING.submit(digest))
 
 
 class HashingFile(io.RawIOBase):
@@ -173,6 +167,9 @@ class HashingFile(io.RawIOBase):
     def writable(self) -> bool:
         return True
 
+    def fileno(self) -> int:
+        return self._fh.fileno()
+
     def write(self, data) -> int:
         size = memoryview(data).nbytes
         self._fh.write(data)  # a buffered file writes all of it, or raises
@@ -184,7 +181,7 @@ class HashingFile(io.RawIOBase):
 
     def _hand_over(self) -> None:
         chunk, self._buf = self._buf, bytearray()  # the thread owns the old buffer now
-        self._queued.append((_hasher().submit(self._h.update, chunk), len(chunk)))
+        self._queued.append((_HASHING.submit(self._h.update, chunk), len(chunk)))
         self._queued_bytes += len(chunk)
         while self._queued and (self._queued_bytes > _QUEUED or self._queued[0][0].done()):
             future, size = self._queued.popleft()
@@ -202,7 +199,7 @@ class HashingFile(io.RawIOBase):
         """File the digest of everything written under ``path``'s stat (call once ``path`` is this file)."""
         if self._buf:
             self._hand_over()
-        _remember(_key(path.stat(), path), _hasher().submit(lambda: _hex(self._h)))
+        _remember(_key(path.stat(), path), _HASHING.submit(lambda: _hex(self._h)))
 
 
 __all__ = ["HashingFile", "abandon", "hash_soon", "sha256_file", "sha256_now"]
