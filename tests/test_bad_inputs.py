@@ -96,6 +96,39 @@ def test_truncated_mid_line(run, tmp_path):
         _ingest(run, tmp_path)
 
 
+def _empty_cell(run, row: int) -> None:
+    path = run / "posture.csv"
+    lines = path.read_text().splitlines()
+    cells = lines[row].split(",")
+    cells[1] = ""
+    lines[row] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_a_csv_without_empty_cells_is_not_scanned_again_for_them(run, tmp_path, monkeypatch):
+    """The Parquet footer's null counts say there are none: the file just written is not read for them."""
+    import polars as pl
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the ingested table was scanned for nulls")
+
+    monkeypatch.setattr(pl, "scan_parquet", refuse)
+    info, _ = _ingest(run, tmp_path)
+    assert info["timebase"]["n_samples"] > 0
+
+
+@pytest.mark.parametrize("statistics", [True, False])
+def test_an_empty_cell_is_named_with_or_without_null_counts_in_the_footer(run, tmp_path, monkeypatch, statistics):
+    import polars as pl
+
+    sink = pl.LazyFrame.sink_parquet
+    monkeypatch.setattr(pl.LazyFrame, "sink_parquet", lambda self, *a, **kw: sink(self, *a, **kw, statistics=statistics))
+    _empty_cell(run, 10)
+    with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column 'roll_deg': has no value at "
+                                          r"data row 10: the cell is empty"):
+        _ingest(run, tmp_path)
+
+
 def test_non_numeric_cell(run, tmp_path):
     path = run / "posture.csv"
     lines = path.read_text().splitlines()

@@ -316,13 +316,24 @@ def _ends_with_newline(path: Path) -> bool:
 
 
 def _check_nulls(parquet: Path, csv: Path, conversions: list, spec: SourceSpec) -> None:
-    """Empty cells and a cut-off last line come out of the parse as nulls: name the first."""
-    import polars as pl
+    """Empty cells and a cut-off last line come out of the parse as nulls: name the first.
 
-    counts = pl.scan_parquet(parquet).select(pl.all().null_count()).collect().row(0, named=True)
-    n = pl.scan_parquet(parquet).select(pl.len()).collect().item()
+    The file's footer counts the rows and, per row group, each column's nulls (polars
+    writes these statistics): a file with none is not read. Otherwise, or where a count is
+    missing, the columns are scanned.
+    """
+    import polars as pl
+    import pyarrow.parquet as pq
+
+    footer = pq.read_metadata(parquet)
+    n = footer.num_rows
     if n == 0:
         raise IngestError("has a header but no data rows")
+    stats = [footer.row_group(g).column(c).statistics for g in range(footer.num_row_groups)
+             for c in range(footer.num_columns)]
+    if all(st is not None and st.has_null_count and st.null_count == 0 for st in stats):
+        return
+    counts = pl.scan_parquet(parquet).select(pl.all().null_count()).collect().row(0, named=True)
     if not any(counts.values()):
         return
     names = {"time_s": spec.time, **{name: raw for raw, name, _, _ in conversions}}
