@@ -142,28 +142,28 @@ class LaggedProducts:
         if ref.size == 0:
             return
         t_ref, t_sig = self._tail
-        T = t_ref.size
         ref_ext, sig_ext = np.concatenate([t_ref, ref]), np.concatenate([t_sig, sig])
-        H = self.H
-        # k >= 0: ref is the later sample, in this chunk; its partner sig[i - k] may sit in the tail
-        z = sp_signal.correlate(sig_ext, ref, mode="full", method="auto")
-        lag0 = ref.size - 1  # z[lag0 + l] pairs sig_ext[n + l] with ref[n]
-        k = np.arange(0, H + 1)
-        ok = (T - k >= -(ref.size - 1))
-        self.products[H + k[ok]] += z[lag0 + T - k[ok]]
-        # k < 0: sig is the later sample, in this chunk; its partner ref[j + k] may sit in the tail
-        z = sp_signal.correlate(ref_ext, sig, mode="full", method="auto")
-        lag0 = sig.size - 1
-        k = np.arange(1, H + 1)
-        ok = (T - k >= -(sig.size - 1))
-        self.products[H - k[ok]] += z[lag0 + T - k[ok]]
+        # the new pairs at each lag are those of the chunk with its carried tail, less those that lie
+        # wholly in the tail (their later sample was in a chunk before): one correlation of the
+        # extended series, where taking each direction's pairs apart took two
+        self._add_pairs(ref_ext, sig_ext, +1)
+        if t_ref.size:
+            self._add_pairs(t_ref, t_sig, -1)
         self.n += ref.size
         self.sums += (ref.sum(), sig.sum())
         self.squares += (np.dot(ref, ref), np.dot(sig, sig))
+        H = self.H
         if self._head is None or self._head[0].size < H:
             h = (np.empty(0), np.empty(0)) if self._head is None else self._head
             self._head = (np.concatenate([h[0], ref])[:H], np.concatenate([h[1], sig])[:H])
         self._tail = (ref_ext[-H:] if H else ref_ext[:0], sig_ext[-H:] if H else sig_ext[:0])
+
+    def _add_pairs(self, ref: np.ndarray, sig: np.ndarray, sign: int) -> None:
+        """``sign`` · ``Σ_n ref[n + k]·sig[n]`` into each lag's sum, for the lags these series reach."""
+        z = sp_signal.correlate(ref, sig, mode="full", method="auto")  # z[sig.size - 1 + k] at lag k
+        reach = min(self.H, ref.size - 1)
+        k = np.arange(-reach, reach + 1)
+        self.products[self.H + k] += sign * z[sig.size - 1 + k]
 
     def _partial_sums(self, k: int) -> tuple[float, float]:
         """Sums of ``ref[n + k]`` and ``sig[n]`` over the ``n`` that lag ``k`` pairs."""
