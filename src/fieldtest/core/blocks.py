@@ -165,24 +165,32 @@ class LaggedProducts:
         k = np.arange(-reach, reach + 1)
         self.products[self.H + k] += sign * z[sig.size - 1 + k]
 
-    def _partial_sums(self, k: int) -> tuple[float, float]:
-        """Sums of ``ref[n + k]`` and ``sig[n]`` over the ``n`` that lag ``k`` pairs."""
+    def _partial_sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per lag, the sums of ``ref[n + k]`` and of ``sig[n]`` over the ``n`` that lag ``k`` pairs:
+        the whole series' sums less the first or last ``|k|`` samples of each."""
         (h_ref, h_sig), (t_ref, t_sig) = self._head, self._tail
-        if k >= 0:  # ref[k:], sig[:n-k]
-            return self.sums[0] - h_ref[:k].sum(), self.sums[1] - (t_sig[t_sig.size - k:].sum() if k else 0.0)
-        return self.sums[0] - t_ref[t_ref.size + k:].sum(), self.sums[1] - h_sig[:-k].sum()  # ref[:n+k], sig[-k:]
+
+        def first(x):  # first[j]: the sum of x[:j]
+            return np.concatenate([[0.0], np.cumsum(x)])
+
+        def last(x):  # last[j]: the sum of the last j of x
+            return np.concatenate([[0.0], np.cumsum(x[::-1])])
+
+        k = np.minimum(np.abs(self.lags), self.n - 1)  # lags the series does not reach are left out by the caller
+        later = self.lags >= 0  # ref is the later sample: ref[k:] with sig[:n-k]; else ref[:n+k] with sig[-k:]
+        s_ref = self.sums[0] - np.where(later, first(h_ref)[np.minimum(k, h_ref.size)],
+                                        last(t_ref)[np.minimum(k, t_ref.size)])
+        s_sig = self.sums[1] - np.where(later, last(t_sig)[np.minimum(k, t_sig.size)],
+                                        first(h_sig)[np.minimum(k, h_sig.size)])
+        return s_ref, s_sig
 
     def covariances(self) -> np.ndarray:
         """``Σ (ref[n + k] − mean)(sig[n] − mean)`` per lag, with the whole series' means (not divided)."""
         mean = self.sums / self.n
-        out = np.full(self.lags.size, np.nan)
-        for i, k in enumerate(self.lags):
-            if abs(k) >= self.n:
-                continue
-            s_ref, s_sig = self._partial_sums(int(k))
-            m = self.n - abs(k)
-            out[i] = self.products[i] - mean[1] * s_ref - mean[0] * s_sig + m * mean[0] * mean[1]
-        return out
+        s_ref, s_sig = self._partial_sums()
+        m = self.n - np.abs(self.lags)
+        out = self.products - mean[1] * s_ref - mean[0] * s_sig + m * mean[0] * mean[1]
+        return np.where(np.abs(self.lags) < self.n, out, np.nan)
 
     def correlation(self) -> np.ndarray:
         """The correlation of ``ref[n + k]`` with ``sig[n]`` per lag, as :func:`numpy.corrcoef` would
