@@ -82,9 +82,11 @@ def test_effective_n_per_coefficient_matches_the_variance_inflation():
     assert np.median(got) == pytest.approx(theory, rel=0.25)
 
 
+@pytest.mark.parametrize("chunk", [1 << 18, 1000, 150])
 @pytest.mark.parametrize("maxlags", [1, 37, 400])
-def test_the_fft_hac_covariance_is_statsmodels_newey_west(maxlags):
-    """The FFT cross-products give statsmodels' S_hac_simple, off-diagonal terms included."""
+def test_the_fft_hac_covariance_is_statsmodels_newey_west(maxlags, chunk):
+    """The FFT cross-products give statsmodels' S_hac_simple, off-diagonal terms included, whether
+    the scores come whole or in chunks (shorter than the lags too)."""
     import statsmodels.api as sm
     from statsmodels.stats.sandwich_covariance import S_hac_simple
 
@@ -96,7 +98,8 @@ def test_the_fft_hac_covariance_is_statsmodels_newey_west(maxlags):
     y = X @ [0.01, 0.13, 1.8, -0.2] + 0.05 * _ar1(n, 0.98, rng)
     scores = X * sm.OLS(y, X).fit().resid[:, None]
     want = S_hac_simple(scores, nlags=maxlags)
-    np.testing.assert_allclose(hac_sigma(scores, maxlags), want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_allclose(hac_sigma(scores, maxlags, chunk=chunk), want, rtol=1e-10,
+                               atol=1e-12 * np.abs(want).max())
 
 
 def test_hac_intervals_cover_and_ols_ones_do_not():

@@ -87,12 +87,13 @@ class HacSums:
     """Newey–West's long-run covariance of scores (n × k) given in consecutive chunks.
 
     ``Γ₀ + Σ_l w_l (Γ_l + Γ_lᵀ)`` with ``Γ_l = Σ_t u_{t+l} u_tᵀ`` and ``w_l = 1 − l/(L+1)``, as
-    statsmodels' ``S_hac_simple``. Each chunk's rows are the later samples of their pairs;
-    their partners lie in the chunk or in the last L rows of the chunks before, which are
-    carried. The lagged products of every ordered pair of columns come from one FFT per
-    column of the chunk and of the chunk with its carried rows, so a chunk costs ``2k`` FFTs
-    and ``k`` inverse ones of ``k`` columns each, and the memory is that of a chunk: an hour
-    at 260 Hz takes hundreds of lags.
+    statsmodels' ``S_hac_simple``. A chunk's new pairs are those of the chunk with the last L
+    rows of the chunks before (carried), less those that lie wholly in the carried rows (their
+    later sample was in a chunk before). The lagged products of every pair of columns come
+    from one FFT per column and one inverse FFT per pair ``i ≤ j`` (its positive lags give
+    ``Γ_l[j, i]``, its negative ones ``Γ_l[i, j]``), so a chunk costs ``k`` FFTs and
+    ``k(k+1)/2`` inverse ones, and the memory is that of a chunk: an hour at 260 Hz takes
+    hundreds of lags.
     """
 
     def __init__(self, k: int, maxlags: int) -> None:
@@ -101,25 +102,29 @@ class HacSums:
         self._tail = np.empty((0, k))
 
     def add(self, scores: np.ndarray) -> None:
-        from scipy import fft as sp_fft
-
         c = np.asarray(scores, dtype=float)
-        m, L = c.shape[0], self.maxlags
-        if m == 0:
+        if c.shape[0] == 0:
             return
         ext = np.vstack([self._tail, c])
-        T = self._tail.shape[0]
-        size = sp_fft.next_fast_len(ext.shape[0] + m + L, real=True)
-        C = sp_fft.rfft(c, n=size, axis=0)
-        E = sp_fft.rfft(ext, n=size, axis=0)
-        lags = np.arange(L + 1)
-        lags = lags[T - lags >= -(m - 1)]
-        at = (T - lags) % size
-        for i in range(self.k):  # one column at a time: the memory of k, not k², inverse FFTs
-            # corr[s, j] = Σ_p c_i[p] ext_j[p + s]; the pair at lag l is s = T − l (negative: wrapped)
-            corr = sp_fft.irfft(np.conj(C[:, i, None]) * E, n=size, axis=0)
-            self.gamma[lags, i, :] += corr[at]
+        self._add_pairs(ext, +1)
+        if self._tail.shape[0]:
+            self._add_pairs(self._tail, -1)
+        L = self.maxlags
         self._tail = ext[-L:] if L else ext[:0]
+
+    def _add_pairs(self, x: np.ndarray, sign: int) -> None:
+        """``sign`` · ``Σ_t x_i[t + l] x_j[t]`` into ``gamma[l, i, j]``, for the lags ``x`` reaches."""
+        from scipy import fft as sp_fft
+
+        n = x.shape[0]
+        lags = np.arange(min(self.maxlags, n - 1) + 1)
+        size = sp_fft.next_fast_len(n + lags[-1], real=True)  # long enough that no lag wraps onto another
+        X = sp_fft.rfft(x, n=size, axis=0)
+        for i in range(self.k):  # one column at a time: the memory of k, not k², inverse FFTs
+            # corr[s, j - i] = Σ_p x_i[p] x_j[p + s]: at s = l it is Γ_l[j, i], at s = −l (wrapped) Γ_l[i, j]
+            corr = sp_fft.irfft(np.conj(X[:, i, None]) * X[:, i:], n=size, axis=0)
+            self.gamma[lags, i:, i] += sign * corr[lags]
+            self.gamma[lags, i, i + 1:] += sign * corr[-lags % size, 1:]  # j = i: the same sums, added once
 
     def sigma(self) -> np.ndarray:
         L = self.maxlags
