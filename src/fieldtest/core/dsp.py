@@ -143,7 +143,7 @@ def welch_psd(x: np.ndarray, *, sfreq_hz: float, segment_s: float = 60.0) -> Spe
     Each segment loses its own mean and linear trend, which also removes the record's. This
     is ``scipy.signal.welch`` with ``detrend="linear"`` (to rounding), as the mean of
     :func:`segment_psds`: scipy's ``welch`` calls a detrend function once per segment, its
-    ``spectrogram`` once for all of them, which on an hour's record is half the time.
+    ``spectrogram`` once for all of them (on an hour's record 0.085 s against 0.114 s).
     """
     f, psds = segment_psds(x, sfreq_hz=sfreq_hz, segment_s=segment_s)
     return Spectrum(f, psds.mean(axis=0))

@@ -164,9 +164,9 @@ class TableWriter:
         durability, unchanged) then waits for the last blocks only, not for the whole table.
         One fsync at a time: a block written while one runs goes with the next.
         """
-        if self._flushing is not None and not self._flushing.done():
-            return
         if self._flushing is not None:
+            if not self._flushing.done():
+                return
             self._flushing.result()  # a disk error is reported once: here, not lost to the fsync at close
         self._fh.flush()
         self._flushing = _DISK.submit(os.fsync, self._fh.fileno())
