@@ -76,6 +76,52 @@ def test_an_envelope_built_from_blocks_is_the_whole_records():
         np.testing.assert_array_equal(got, want)
 
 
+def _envelope_by_hand(t, x, n_bins):
+    """The envelope's definition, one bin at a time: equal bins of n // n_bins rows, each giving
+    its first lowest and first highest finite sample in time order (a bin of NaN: its first
+    time twice, with NaN), then the rows past the last bin as they are."""
+    n = x.size
+    if n <= 2 * n_bins:
+        return t, x
+    size = n // n_bins
+    tt, xx = [], []
+    for b in range(n_bins):
+        seg = x[b * size:(b + 1) * size]
+        finite = ~np.isnan(seg)
+        if not finite.any():
+            tt += [t[b * size]] * 2
+            xx += [np.nan, np.nan]
+            continue
+        lo = int(np.flatnonzero(seg == seg[finite].min())[0])
+        hi = int(np.flatnonzero(seg == seg[finite].max())[0])
+        for i in sorted((lo, hi)):
+            tt.append(t[b * size + i])
+            xx.append(seg[i])
+    return np.r_[tt, t[n_bins * size:]], np.r_[xx, x[n_bins * size:]]
+
+
+@pytest.mark.parametrize(("n", "n_bins", "block"), [(10_007, 40, 333), (10_007, 40, 10_007), (9_000, 4_500, 100),
+                                                    (5_003, 7, 1)])
+def test_an_envelope_is_each_bins_first_lowest_and_highest_sample_in_time_order(n, n_bins, block):
+    rng = np.random.default_rng(5)
+    t = np.arange(n) / FS
+    x = np.round(rng.normal(size=n), 1)  # ties: the first sample that reaches the extreme is the one kept
+    x[rng.random(n) < 0.05] = np.nan
+    x[300:1_000] = np.nan  # whole bins without a value, for the bins of 250 rows
+    env = Envelope(n, n_bins=n_bins)
+    for a in range(0, n, block):
+        env.add(t[a:a + block], x[a:a + block], start=a)
+    for got, want in zip(env.result(), _envelope_by_hand(t, x, n_bins), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_an_envelope_refuses_blocks_out_of_order():
+    env = Envelope(10_000, n_bins=10)
+    env.add(np.arange(100.0), np.zeros(100), start=0)
+    with pytest.raises(ValueError, match="starts at row 100, not 200"):
+        env.add(np.arange(100.0), np.zeros(100), start=200)
+
+
 def test_peaks_found_in_blocks_are_find_peaks_on_the_whole_record():
     rng = np.random.default_rng(3)
     sos = sp_signal.butter(4, 2.0, fs=FS, output="sos")

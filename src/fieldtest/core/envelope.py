@@ -8,62 +8,68 @@ import numpy as np
 class Envelope:
     """:func:`minmax_envelope` of a record of ``n_rows`` rows, built from consecutive blocks.
 
-    Bins are fixed by row number, so a bin split by a block seam is joined: the result equals
-    the envelope of the whole record, and memory is two values per bin whatever its length.
+    Bins are fixed by row number. The rows of a bin that a block seam splits are carried
+    to the next block, so each bin is reduced whole, as one row of a ``(bins, size)`` view:
+    the result equals the envelope of the whole record, and memory is a few values per bin
+    and at most one bin of carried rows, whatever the record's length.
     """
 
     def __init__(self, n_rows: int, *, n_bins: int = 1500) -> None:
         self.n_rows, self.n_bins = n_rows, n_bins
         self.raw = n_rows <= 2 * n_bins  # short records are kept as they are
         self.size = max(1, n_rows // n_bins)
-        self.m = 0 if self.raw else self.size * n_bins
-        shape = 0 if self.raw else n_bins
-        self._lo = [np.full(shape, np.inf), np.full(shape, -1, dtype=np.int64), np.full(shape, np.nan),
-                    np.full(shape, np.nan)]  # filled value, row, x, t of each bin's lowest
-        self._hi = [np.full(shape, -np.inf), np.full(shape, -1, dtype=np.int64), np.full(shape, np.nan),
-                    np.full(shape, np.nan)]
-        self._finite = np.zeros(shape, dtype=bool)
+        self.m = 0 if self.raw else self.size * n_bins  # rows in bins; those past it are kept as they are
+        self._next = 0
+        self._carry_t, self._carry_x = np.empty(0), np.empty(0)  # the first rows of a bin not yet complete
+        self._bins: list[tuple[np.ndarray, ...]] = []  # (t, x) of each bin's first and second point, its finite
         self._tail_t: list[np.ndarray] = []
         self._tail_x: list[np.ndarray] = []
 
     def add(self, t: np.ndarray, x: np.ndarray, *, start: int) -> None:
-        """Rows ``start, start + 1, ...`` of the record."""
+        """Rows ``start, start + 1, ...`` of the record; each block starts where the one before ended."""
+        if start != self._next:
+            raise ValueError(f"an envelope's blocks follow each other: the next block starts at row {self._next}, "
+                             f"not {start}")
         t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
-        rows = start + np.arange(x.size)
-        tail = rows >= self.m
-        if tail.any():
-            self._tail_t.append(t[tail])
-            self._tail_x.append(x[tail])
-        if self.raw or tail.all():
+        self._next += x.size
+        binned = min(x.size, max(0, self.m - start))  # this block's rows that fall in bins
+        if binned < x.size:
+            self._tail_t.append(t[binned:])
+            self._tail_x.append(x[binned:])
+        if binned == 0:
             return
-        t, x, rows = t[~tail], x[~tail], rows[~tail]
-        bins = rows // self.size
-        starts = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])
-        ids = bins[starts]
+        if self._carry_x.size:
+            t, x = np.concatenate([self._carry_t, t[:binned]]), np.concatenate([self._carry_x, x[:binned]])
+        else:
+            t, x = t[:binned], x[:binned]
+        whole = x.size // self.size * self.size
+        self._carry_t, self._carry_x = t[whole:].copy(), x[whole:].copy()
+        if whole:
+            self._reduce(t[:whole].reshape(-1, self.size), x[:whole].reshape(-1, self.size))
+
+    def _reduce(self, t: np.ndarray, x: np.ndarray) -> None:
+        """Whole bins, one per row: each one's lowest and highest sample (the first that reaches it), in time order."""
         nan = np.isnan(x)
-        self._finite[ids] |= np.logical_or.reduceat(~nan, starts)
-        for acc, filled, better in ((self._lo, np.where(nan, np.inf, x), np.less),
-                                    (self._hi, np.where(nan, -np.inf, x), np.greater)):
-            best = (np.minimum if acc is self._lo else np.maximum).reduceat(filled, starts)
-            # the first row of each bin's part that reaches its extreme
-            hit = np.flatnonzero(filled == np.repeat(best, np.diff(np.r_[starts, x.size])))
-            first = hit[np.searchsorted(hit, starts)]
-            take = better(best, acc[0][ids]) | (acc[1][ids] < 0)
-            k = ids[take]
-            acc[0][k], acc[1][k], acc[2][k], acc[3][k] = best[take], rows[first[take]], x[first[take]], t[first[take]]
+        rows = np.arange(x.shape[0])
+        lo = np.argmin(np.where(nan, np.inf, x), axis=1)  # argmin and argmax give the first extreme
+        hi = np.argmax(np.where(nan, -np.inf, x), axis=1)
+        first, second = np.minimum(lo, hi), np.maximum(lo, hi)
+        self._bins.append((t[rows, first], x[rows, first], t[rows, second], x[rows, second], ~nan.all(axis=1)))
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         """Times and values: each bin's lowest and highest sample in time order, then the rows past the last bin."""
+        if self._carry_x.size:  # a record that ended short of its last bin: the rows of that bin reduced as they are
+            carry_t, carry_x = self._carry_t[None, :], self._carry_x[None, :]
+            self._carry_t, self._carry_x = np.empty(0), np.empty(0)
+            self._reduce(carry_t, carry_x)
         tail_t = np.concatenate(self._tail_t) if self._tail_t else np.empty(0)
         tail_x = np.concatenate(self._tail_x) if self._tail_x else np.empty(0)
-        if self.raw:
+        if self.raw or not self._bins:
             return tail_t, tail_x
-        lo_first = self._lo[1] <= self._hi[1]
-        tt = np.column_stack([np.where(lo_first, self._lo[3], self._hi[3]),
-                              np.where(lo_first, self._hi[3], self._lo[3])]).ravel()
-        xx = np.column_stack([np.where(lo_first, self._lo[2], self._hi[2]),
-                              np.where(lo_first, self._hi[2], self._lo[2])]).ravel()
-        xx[np.repeat(~self._finite, 2)] = np.nan
+        t1, x1, t2, x2, finite = (np.concatenate(parts) for parts in zip(*self._bins, strict=True))
+        tt = np.column_stack([t1, t2]).ravel()
+        xx = np.column_stack([x1, x2]).ravel()
+        xx[np.repeat(~finite, 2)] = np.nan
         return np.concatenate([tt, tail_t]), np.concatenate([xx, tail_x])
 
 
