@@ -295,21 +295,24 @@ def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
     ours, theirs = arrow_table({"x": values}), pa.table({"x": values})
     assert ours.schema == theirs.schema and ours.column("x").null_count == theirs.column("x").null_count == 0
     np.testing.assert_array_equal(ours.column("x").to_numpy(), theirs.column("x").to_numpy())  # NaN is NaN
-    two_chunks = pa.chunked_array([ours.column("x").chunk(0), ours.column("x").chunk(0)])
-    for column in (ours.column("x"), two_chunks):
+    chunk = ours.column("x").chunk(0)
+    two_chunks = pa.chunked_array([chunk, chunk])
+    sliced = pa.chunked_array([chunk.slice(1), chunk.slice(3, 2), chunk.slice(0, 0)])  # chunks that start mid-byte
+    for column in (ours.column("x"), two_chunks, sliced):
         got, want = column_array(column), column.to_numpy()
         assert got.dtype == want.dtype
         np.testing.assert_array_equal(got, want)
 
 
-def test_a_run_does_not_import_pandas(tmp_path):
-    """pyarrow's pa.table and to_numpy import pandas (a quarter of a second); fieldtest goes around them."""
+def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path):
+    """pyarrow's pa.table and to_numpy import pandas (a quarter of a second), and a cast of its booleans
+    pyarrow.compute (a tenth); fieldtest goes around them."""
     import subprocess
     import sys
 
     run = write_simple_run(tmp_path / "raw")
     code = ("import sys; from pathlib import Path; from fieldtest.runner.run import process_run; "
             f"o = process_run(Path({str(run)!r}), Path({str(tmp_path / 'out')!r})); "
-            "assert o.status == 'ok', o; print('pandas' in sys.modules)")
+            "assert o.status == 'ok', o; print('pandas' in sys.modules, 'pyarrow.compute' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False", done.stderr
+    assert done.stdout.strip() == "False False", done.stderr

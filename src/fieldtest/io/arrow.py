@@ -39,8 +39,8 @@ def column_array(column) -> np.ndarray:
 
     ``ChunkedArray.to_numpy`` does the same, but its converter imports pandas (a third of a
     second, once per process) even for plain floats; DLPack does not. Booleans, which Arrow
-    packs into bits, go through a cast to bytes. Anything else (nulls, strings, time stamps)
-    is left to ``to_numpy``.
+    packs into bits, are unpacked by NumPy (a cast by ``pyarrow.compute`` would import it, a
+    tenth of a second). Anything else (nulls, strings, time stamps) is left to ``to_numpy``.
     """
     import pyarrow as pa
 
@@ -50,9 +50,13 @@ def column_array(column) -> np.ndarray:
                                                or pa.types.is_boolean(kind)):
         return column.to_numpy()
     if pa.types.is_boolean(kind):
-        import pyarrow.compute as pc
-
-        return np.concatenate([np.from_dlpack(pc.cast(c, pa.uint8())).view(bool) for c in chunks])
+        return np.concatenate([_bools(c) for c in chunks])
     if len(chunks) == 1:
         return np.from_dlpack(chunks[0])
     return np.concatenate([np.from_dlpack(c) for c in chunks])
+
+
+def _bools(chunk) -> np.ndarray:
+    """A boolean Arrow array without nulls as NumPy booleans: its bits, from the array's offset on."""
+    bits = np.frombuffer(chunk.buffers()[1], dtype=np.uint8)
+    return np.unpackbits(bits, count=chunk.offset + len(chunk), bitorder="little")[chunk.offset:].view(bool)
