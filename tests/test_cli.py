@@ -117,6 +117,23 @@ def test_help_and_version_import_nothing_heavy():
         assert heavy == set(), (args, sorted(heavy)[:5])
 
 
+def test_a_command_that_reads_no_raw_file_loads_neither_the_readers_nor_pydantic(tmp_path):
+    """Every command runs inside the handler that keeps library log lines off stderr; the handler
+    itself loads nothing (it used to load the readers, and with them pydantic: a third to half
+    a second on every command)."""
+    import subprocess
+    import sys
+
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    write_simple_run(raw / "R01", "csv", duration_s=3.0)
+    assert CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "report.pdf=false"]).exit_code == 0
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "fieldtest", "verify", str(out)],
+                          capture_output=True, text=True, check=True)
+    assert "every artefact matches" in proc.stdout
+    imported = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if "|" in line}
+    assert not {m for m in imported if m.split(".")[0] == "pydantic" or m.startswith("fieldtest.io.readers")}
+
+
 def test_json_usage_errors_are_json(tmp_path):
     from fieldtest.cli.main import cli as group
 

@@ -39,7 +39,7 @@ def quiet_libraries(verbose: bool) -> Iterator[None]:
     if verbose:
         yield
         return
-    from fieldtest.io.readers.base import quiet
+    from fieldtest.io.quiet import quiet
 
     with quiet("asammdf", "nptdms", "distributed"):
         yield
@@ -50,9 +50,7 @@ def handle_errors(func: Callable) -> Callable:
 
     @wraps(func)
     def wrapper(*args, **kwargs):
-        from fieldtest.errors import FieldtestError
-
-        from fieldtest.errors import BusyError
+        from fieldtest.errors import BusyError, FieldtestError
 
         verbose = kwargs.get("verbose", False)
         try:

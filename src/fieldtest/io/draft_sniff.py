@@ -219,7 +219,7 @@ def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
     """Sniff an MDF4 file: channel names, the units it declares, and names in several groups."""
     from asammdf import MDF
 
-    from fieldtest.io.readers.base import quiet
+    from fieldtest.io.quiet import quiet
 
     out = SourceDraft(file=path.relative_to(run_dir).as_posix(), format="mdf4")
     with quiet("asammdf"):

@@ -9,15 +9,9 @@ this protocol, registered in :data:`fieldtest.io.readers.READERS`.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
-import gc
-import logging
-import sys
 import threading
-import traceback
-import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple, Protocol, TypeVar
@@ -116,52 +110,6 @@ def first_line(exc: BaseException) -> str:
     """The first line of an exception's text (library messages can run to pages)."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-@contextlib.contextmanager
-def quiet(*loggers: str) -> Iterator[None]:
-    """Silence a library's log lines and numpy's RuntimeWarnings while it reads a file.
-
-    What the library would log about a file becomes an :class:`IngestError` of ours instead,
-    so nothing but fieldtest's own messages reaches stderr.
-    """
-    # libraries such as npTDMS set a level on each module's logger, so the children are set too
-    def ours(name: str) -> bool:
-        return any(name == p or name.startswith(p + ".") for p in loggers)
-
-    names = [n for n in logging.root.manager.loggerDict if ours(n)]
-    saved = [(logging.getLogger(n), logging.getLogger(n).level) for n in {*loggers, *names}]
-    for logger, _ in saved:
-        logger.setLevel(logging.CRITICAL + 1)
-    hook = sys.unraisablehook
-
-    def drop_library_finalizers(unraisable) -> None:
-        # e.g. asammdf's MDF4.__del__ fails on a file it could not open: the open already raised
-        # the object is the failing __del__ itself (a function of the library's module) or its instance
-        module = getattr(unraisable.object, "__module__", None) or getattr(type(unraisable.object), "__module__", "")
-        if not ours(module):
-            hook(unraisable)
-
-    sys.unraisablehook = drop_library_finalizers
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            yield
-    except BaseException as exc:
-        # a half-built library object lives on in the traceback's frames, and its finalizer would run
-        # (and complain) after this block; free it here, keeping the traceback's lines for --verbose
-        chain, done = [exc], set()
-        while chain:
-            link = chain.pop()
-            done.add(id(link))
-            traceback.clear_frames(link.__traceback__)
-            chain += [e for e in (link.__cause__, link.__context__) if e is not None and id(e) not in done]
-        gc.collect()
-        raise
-    finally:
-        sys.unraisablehook = hook
-        for logger, level in saved:
-            logger.setLevel(level)
 
 
 def seconds_from_stamps(stamps: np.ndarray, *, column: str) -> tuple[np.ndarray, dt.datetime]:

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest.errors import IngestError
-from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_column, onto, quiet, rate_of
+from fieldtest.io.quiet import quiet
+from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_column, onto, rate_of
 from fieldtest.io.runconfig import SourceSpec
 
 

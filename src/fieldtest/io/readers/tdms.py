@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest.errors import IngestError
+from fieldtest.io.quiet import quiet
 from fieldtest.io.readers.base import (
     RawSource,
     Wanted,
@@ -20,7 +21,6 @@ from fieldtest.io.readers.base import (
     missing_column,
     numeric_time,
     onto,
-    quiet,
     rate_of,
     seconds_from_stamps,
 )
