@@ -31,6 +31,18 @@ def tree_hashes(root: Path) -> dict[str, str]:
 #: and sends every test of this group to one worker, one after another.
 POOLS = pytest.mark.xdist_group("process_pools")
 
+#: Fixtures that process whole campaigns (30–45 s each on a 2-core machine). pytest-xdist builds
+#: a module or session fixture once in every worker that runs a test using it; the tests of each
+#: of these go to one worker, so that it is built once.
+SHARED_CAMPAIGNS = ("sim_campaign", "matrix", "installed")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        for name in SHARED_CAMPAIGNS:
+            if name in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.xdist_group(name))
+
 
 @pytest.fixture
 def hashes():

@@ -49,6 +49,13 @@ def _run(bin_dir: Path, work: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([str(bin_dir / "fieldtest"), *args], cwd=work, env=env, capture_output=True, text=True)
 
 
+@pytest.fixture(scope="module")
+def shipped(installed):
+    """The installed command's run of the sample campaign as shipped: its outcome and OUT."""
+    bin_dir, work = installed
+    return _run(bin_dir, work, "run", "campaign", "--out", "out", "--set", "report.pdf=false"), work / "out"
+
+
 def test_the_wheel_is_what_runs(installed):
     bin_dir, work = installed
     done = subprocess.run([str(bin_dir / "python"), "-c", "import fieldtest, fieldtest.data; print(fieldtest.__file__)"],
@@ -56,16 +63,15 @@ def test_the_wheel_is_what_runs(installed):
     assert str(REPO) not in done.stdout and "site-packages" in done.stdout
 
 
-def test_sample_campaign_from_an_unrelated_folder_has_its_analytic_coefficients(installed):
-    bin_dir, work = installed
-    done = _run(bin_dir, work, "run", "campaign", "--out", "out", "--set", "report.pdf=false")
+def test_sample_campaign_from_an_unrelated_folder_has_its_analytic_coefficients(shipped):
+    done, out = shipped
     assert done.returncode == 0, done.stdout + done.stderr
     for run in ("R01", "R02", "R03"):
-        res = json.loads((work / "out" / run / "results.json").read_text())
+        res = json.loads((out / run / "results.json").read_text())
         assert res["analytic"] is not None and res["analytic"]["C_per_deg"] > 0, run
         # the campaign's fieldtest.toml was applied
         assert res["provenance"]["params"]["fit"]["min_duration_s"] == 0.05
-    assert (work / "out" / "R01" / "report.html").is_file()
+    assert (out / "R01" / "report.html").is_file()
 
 
 def test_simulate_coefficients_schema_and_python_m(installed):
@@ -79,7 +85,7 @@ def test_simulate_coefficients_schema_and_python_m(installed):
     assert version.returncode == 0 and "fieldtest, version" in version.stdout
 
 
-def test_init_drafts_process_to_the_shipped_coefficients(installed):
+def test_init_drafts_process_to_the_shipped_coefficients(installed, shipped):
     bin_dir, work = installed
     drafted = work / "drafted"
     for run in ("R01", "R02", "R03"):
@@ -88,10 +94,10 @@ def test_init_drafts_process_to_the_shipped_coefficients(installed):
         assert _run(bin_dir, work, "init", str(drafted / run)).returncode == 0
     done = _run(bin_dir, work, "run", "drafted", "--out", "out-drafted", "--set", "report.pdf=false")
     assert done.returncode == 0, done.stdout + done.stderr
-    shipped = work / "out-shipped"
-    assert _run(bin_dir, work, "run", "campaign", "--out", str(shipped), "--set", "report.pdf=false").returncode == 0
+    ran, out = shipped
+    assert ran.returncode == 0, ran.stdout + ran.stderr
     for run in ("R01", "R02", "R03"):
         got = json.loads((work / "out-drafted" / run / "results.json").read_text())["fits"]["D3"]
-        want = json.loads((shipped / run / "results.json").read_text())["fits"]["D3"]
+        want = json.loads((out / run / "results.json").read_text())["fits"]["D3"]
         for key in ("C_per_deg", "E_per_m"):
             assert got[key] == pytest.approx(want[key], rel=0.01), (run, key)
