@@ -96,11 +96,12 @@ def test_truncated_mid_line(run, tmp_path):
         _ingest(run, tmp_path)
 
 
-def _empty_cell(run, row: int) -> None:
+def _set_cell(run, row: int, value: str) -> None:
+    """Line ``row`` of posture.csv (the header is line 0) gets ``value`` in its second column (roll)."""
     path = run / "posture.csv"
     lines = path.read_text().splitlines()
     cells = lines[row].split(",")
-    cells[1] = ""
+    cells[1] = value
     lines[row] = ",".join(cells)
     path.write_text("\n".join(lines) + "\n")
 
@@ -122,20 +123,16 @@ def test_an_empty_cell_is_named_with_or_without_null_counts_in_the_footer(run, t
     import polars as pl
 
     sink = pl.LazyFrame.sink_parquet
-    monkeypatch.setattr(pl.LazyFrame, "sink_parquet", lambda self, *a, **kw: sink(self, *a, **kw, statistics=statistics))
-    _empty_cell(run, 10)
+    monkeypatch.setattr(pl.LazyFrame, "sink_parquet",
+                        lambda self, *a, **kw: sink(self, *a, **kw, statistics=statistics))
+    _set_cell(run, 10, "")
     with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column 'roll_deg': has no value at "
                                           r"data row 10: the cell is empty"):
         _ingest(run, tmp_path)
 
 
 def test_non_numeric_cell(run, tmp_path):
-    path = run / "posture.csv"
-    lines = path.read_text().splitlines()
-    cells = lines[10].split(",")
-    cells[1] = "n/a"
-    lines[10] = ",".join(cells)
-    path.write_text("\n".join(lines) + "\n")
+    _set_cell(run, 10, "n/a")
     with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column 'roll_deg': has a cell that is "
                                           r"not a number at data row 10: 'n/a'"):
         _ingest(run, tmp_path)
