@@ -333,6 +333,9 @@ def test_a_killed_pool_worker_fails_no_run(tmp_path):
     assert retried  # recorded as such, in the outcome and in results.json
     for o in retried:
         assert any("fresh worker" in w for w in json.loads((out / o["run_id"] / "results.json").read_text())["warnings"])
+    # the campaign step, queued in the broken pool, was called off and taken after the runs run again
+    campaign = json.loads((out / "campaign.json").read_text())
+    assert [(r["run_id"], r["status"]) for r in campaign["runs"]] == [(o["run_id"], "ok") for o in outcomes]
 
 
 @POOLS

@@ -198,6 +198,16 @@ main()
 """
 
 
+def _assert_same_campaign_files(one: Path, two: Path) -> None:
+    """campaign.json and coefficients.json of two output folders are the same but for when they were written."""
+    for name in ("campaign.json", "coefficients.json"):
+        a, b = (json.loads((d / name).read_text()) for d in (one, two))
+        for doc in (a, b):
+            doc.pop("generated", None)
+            doc.get("provenance", {}).pop("generated", None)
+        assert a == b, name
+
+
 @POOLS
 def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_jobs_1_writes(campaign, tmp_path):
     """The main process of --jobs 2 hands out runs and the campaign step: it imports none of the
@@ -210,13 +220,50 @@ def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stderr.strip().splitlines()[-1]) == dict.fromkeys(("scipy", "matplotlib", "polars",
                                                                               "pint"), False)
-    for name in ("campaign.json", "coefficients.json"):
-        a, b = (json.loads((d / name).read_text()) for d in (one, two))
-        for doc in (a, b):
-            doc.pop("generated", None)
-            doc.get("provenance", {}).pop("generated", None)
-        assert a == b, name
+    _assert_same_campaign_files(one, two)
     assert (two / "campaign.html").is_file()
+
+
+@POOLS
+def test_the_campaign_step_waits_in_a_worker_for_the_last_run(tmp_path):
+    """--jobs 2 queues the campaign step behind the runs: the worker that runs out of runs
+    takes it, loads its libraries and waits while the other finishes the last, long run. The
+    step starts only once every run is back, so the campaign files hold that run too, and
+    are what --jobs 1 writes."""
+    raw = tmp_path / "raw"
+    for i, (name, duration_s) in enumerate((("A", 20.0), ("B", 20.0), ("C", 300.0))):  # C: queued last, runs long
+        write_simple_run(raw / name, duration_s=duration_s, seed=i, C=0.13 + 0.01 * i)
+    one, two = tmp_path / "one", tmp_path / "two"
+    for out, jobs in ((one, "1"), (two, "2")):
+        result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), *NO_PDF, "--jobs", jobs])
+        assert result.exit_code == 0, result.output
+    campaign = json.loads((two / "campaign.json").read_text())
+    assert [(r["run_id"], r["status"]) for r in campaign["runs"]] == [("A", "ok"), ("B", "ok"), ("C", "ok")]
+    fitted_c = json.loads((two / "C" / "results.json").read_text())["fits"]["D3"]["C_per_deg"]
+    assert campaign["runs"][2]["fits"]["D3"]["C_per_deg"] == fitted_c
+    _assert_same_campaign_files(one, two)
+
+
+def test_a_gate_says_go_or_give_up_once_the_parent_has_decided():
+    import threading
+
+    from fieldtest.runner import pool
+
+    opened, shut = pool.Gate(), pool.Gate()
+    answers = {}
+    waiters = [threading.Thread(target=lambda g=g, k=k: answers.__setitem__(k, g.wait()))
+               for k, g in (("opened", opened), ("shut", shut))]
+    for w in waiters:
+        w.start()
+    time.sleep(0.2)
+    assert answers == {}  # both wait for the word
+    opened.open()
+    shut.shut()
+    for w in waiters:
+        w.join(5)
+    assert answers == {"opened": True, "shut": False}
+    with pytest.raises(RuntimeError, match="local pool"):
+        pool.released()  # no pool's gate in this process
 
 
 @pytest.fixture

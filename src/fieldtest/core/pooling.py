@@ -5,6 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 
+def load_libraries() -> None:
+    """Import the libraries :func:`pool` uses (statsmodels and, through it, pandas: most of a
+    second), for a process that will pool soon and has time now."""
+    import statsmodels.stats.meta_analysis  # noqa: F401
+
+
 def pool(effects: np.ndarray, se: np.ndarray) -> dict:
     """Random-effects pooled estimate of one coefficient from per-run estimates and standard errors.
 

@@ -17,6 +17,14 @@ VERSION = 1
 OUTPUTS = (CAMPAIGN_FILE, COEFFICIENTS_FILE, "campaign.html", "campaign.pdf")
 
 
+def load_libraries() -> None:
+    """Import what the campaign step uses beyond a run's stages (the pooling's statsmodels), for a
+    process that is about to take the step."""
+    from fieldtest.core.pooling import load_libraries as pooling_libraries
+
+    pooling_libraries()
+
+
 def finish_campaign(out: Path, run_ids: list[str], *, params: Params, force: bool = False) -> bool:
     """Aggregate and report, unless nothing changed. Returns whether it ran."""
     lock = RunLock(out)

@@ -19,6 +19,10 @@ would run four busy threads and slow each other down. Their environment variable
 (Dask's workers set the BLAS and OpenMP ones to 1 themselves; a local Dask cluster gets
 polars' too.)
 
+A task may wait in a worker for the parent's word (:func:`released`): the campaign step is
+queued behind the runs, so the first worker to run out of runs loads its libraries while the
+last runs finish, and starts once the parent has every run back (:class:`Gate`).
+
 Each worker watches its parent and exits as soon as the parent is gone, however it died.
 A worker that the pool shuts down ends with :func:`~fieldtest.runner.quick_exit.quick_exit`:
 the parent waits for its workers to exit, and the teardown of their libraries would add
@@ -99,10 +103,47 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def executor(jobs: int, scheduler: str | None, *, threads: int = 1):
+class Gate:
+    """The parent's word to the tasks that wait for it in a local pool's workers: go on, or give up.
+
+    Two events, made before the workers start and handed to each as it starts (a lock cannot
+    be sent with a task): ``said`` once the parent has decided, ``go`` if the answer is yes.
+    """
+
+    def __init__(self) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._said, self._go = ctx.Event(), ctx.Event()
+
+    def open(self) -> None:
+        self._go.set()
+        self._said.set()
+
+    def shut(self) -> None:
+        self._said.set()
+
+    def wait(self) -> bool:
+        self._said.wait()
+        return self._go.is_set()
+
+
+#: A local pool worker's :class:`Gate` (set by the pool's initializer); None in any other process.
+_GATE: Gate | None = None
+
+
+def released() -> bool:
+    """In a local pool's worker: wait for the parent's word and return it (True: go on)."""
+    if _GATE is None:
+        raise RuntimeError("released() is for a task in a local pool's worker")
+    return _GATE.wait()
+
+
+def executor(jobs: int, scheduler: str | None, *, threads: int = 1, gate: Gate | None = None):
     """A concurrent.futures executor and the function that closes it (``interrupted=True``: at once).
 
     ``threads``: the cores each worker of a local pool has to itself, for its libraries' thread pools.
+    ``gate``: the :class:`Gate` a local pool's workers wait at in :func:`released`.
     """
     if scheduler:
         try:
@@ -118,8 +159,8 @@ def executor(jobs: int, scheduler: str | None, *, threads: int = 1):
         return client.get_executor(), lambda **_: client.close()
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(threads), initializer=_die_with_parent,
-                               initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(threads), initializer=_start_worker,
+                               initargs=(os.getpid(), gate))
 
     def close(*, interrupted: bool = False) -> None:
         if interrupted:  # Ctrl-C or SIGTERM: stop the workers now, not after their current runs
@@ -132,9 +173,13 @@ def executor(jobs: int, scheduler: str | None, *, threads: int = 1):
     return pool, close
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """In each pool worker: exit as soon as the process that started it is gone (even SIGKILLed)."""
+def _start_worker(parent_pid: int, gate: Gate | None) -> None:
+    """In each pool worker: keep the pool's gate, and exit as soon as the process that started
+    it is gone (even SIGKILLed)."""
     import threading
+
+    global _GATE
+    _GATE = gate
 
     def watch() -> None:
         while os.getppid() == parent_pid:

@@ -363,17 +363,21 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
              then: tuple | None = None) -> tuple[list[Path], bool]:
     """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed.
 
-    ``then``, ``(function, *args)``, is run in the same pool once every run is done and none
-    was lost: a worker has the libraries it needs imported already. Returns the lost runs and
-    whether ``then`` ran there (if it raised, the caller runs it itself and sees the error).
+    ``then``, the campaign step's arguments (a local pool only), is queued behind the runs:
+    the first worker to run out of runs loads the step's libraries while the others finish,
+    then waits for the parent, which lets it go on once every run is back and none was lost.
+    Returns the lost runs and whether ``then`` ran there (if it raised, or was called off,
+    the caller runs it itself and sees any error).
     """
     from concurrent.futures.process import BrokenProcessPool
 
     lost = []
-    executor, close = pool.executor(jobs, scheduler, threads=kwargs.get("threads", 1))
+    gate = pool.Gate() if then is not None and scheduler is None else None
+    executor, close = pool.executor(jobs, scheduler, threads=kwargs.get("threads", 1), gate=gate)
     interrupted, then_ran = False, False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
+        after = executor.submit(_campaign_when_released, *then) if gate is not None else None
         for fut in as_completed(futures):
             run_dir = futures[fut]
             try:
@@ -385,10 +389,13 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
                 outcome = RunOutcome(_run_id_or_folder(run_dir), str(run_dir), "failed",
                                      [{"stage": "worker", "message": f"{type(exc).__name__}: {exc}"}])
             finish(str(run_dir), outcome)
-        if then is not None and not lost:
+        if after is not None:
+            if lost:  # they are run again first, one by one, and then the caller takes the step
+                gate.shut()
+            else:
+                gate.open()
             try:
-                executor.submit(*then).result()
-                then_ran = True
+                then_ran = after.result()
             except Exception:  # the caller runs it again in its own process, where its error is reported
                 pass
     except BaseException:
@@ -413,6 +420,19 @@ def _finish_campaign(out: Path, run_ids: list[str], params: Params, force: bool)
     from fieldtest.runner.campaign import finish_campaign
 
     finish_campaign(out, run_ids, params=params, force=force)
+
+
+def _campaign_when_released(*step) -> bool:
+    """In a pool worker, queued behind the runs: load the campaign step's libraries (about a
+    second: statsmodels and pandas for the pooling) while the last runs finish, then run the
+    step once the parent says every run is back. Returns whether it ran."""
+    from fieldtest.runner.campaign import load_libraries
+
+    load_libraries()
+    if not pool.released():
+        return False
+    _finish_campaign(*step)
+    return True
 
 
 def _add_warning(out: Path, outcome: RunOutcome, text: str) -> None:
@@ -468,7 +488,7 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
         lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
-                                       then=None if not campaign or scheduler else (_finish_campaign, *campaign_step))
+                                       then=None if not campaign or scheduler else campaign_step)
         # A worker that dies breaks the pool, and every run it still held fails with it. Each of
         # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
         # again fails by itself and takes no other run with it.
