@@ -227,11 +227,11 @@ def test_jobs_2_leaves_the_imports_to_the_workers_and_writes_the_campaign_files_
 @POOLS
 def test_the_campaign_step_waits_in_a_worker_for_the_last_run(tmp_path):
     """--jobs 2 queues the campaign step behind the runs: the worker that runs out of runs
-    takes it, loads its libraries and waits while the other finishes the last, long run. The
-    step starts only once every run is back, so the campaign files hold that run too, and
-    are what --jobs 1 writes."""
+    takes it, loads its libraries and waits while the other finishes the long run. The step
+    starts only once every run is back, so the campaign files hold that run too, and are
+    what --jobs 1 writes."""
     raw = tmp_path / "raw"
-    for i, (name, duration_s) in enumerate((("A", 20.0), ("B", 20.0), ("C", 300.0))):  # C: queued last, runs long
+    for i, (name, duration_s) in enumerate((("A", 20.0), ("B", 20.0), ("C", 300.0))):  # C runs long after A and B
         write_simple_run(raw / name, duration_s=duration_s, seed=i, C=0.13 + 0.01 * i)
     one, two = tmp_path / "one", tmp_path / "two"
     for out, jobs in ((one, "1"), (two, "2")):
@@ -242,6 +242,20 @@ def test_the_campaign_step_waits_in_a_worker_for_the_last_run(tmp_path):
     fitted_c = json.loads((two / "C" / "results.json").read_text())["fits"]["D3"]["C_per_deg"]
     assert campaign["runs"][2]["fits"]["D3"]["C_per_deg"] == fitted_c
     _assert_same_campaign_files(one, two)
+
+
+def test_a_pool_starts_the_runs_with_the_most_raw_data_first(tmp_path):
+    from fieldtest.runner.run import _longest_first
+
+    sizes = {"R1": 10, "R2": 3000, "R3": 10, "R4": 200}
+    for name, size in sizes.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "log.csv").write_bytes(b"x" * size)
+        (tmp_path / name / "run.toml").write_text("")
+    (tmp_path / "R1" / "sub").mkdir()  # folders are not counted
+    gone = tmp_path / "R5"  # a folder that went away counts as empty, and its run reports it
+    order = _longest_first([tmp_path / n for n in sizes] + [gone])
+    assert [p.name for p in order] == ["R2", "R4", "R1", "R3", "R5"]  # equal sizes keep their order
 
 
 def test_a_gate_says_go_or_give_up_once_the_parent_has_decided():

@@ -376,7 +376,7 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
     executor, close = pool.executor(jobs, scheduler, threads=kwargs.get("threads", 1), gate=gate)
     interrupted, then_ran = False, False
     try:
-        futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in todo}
+        futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in _longest_first(todo)}
         after = executor.submit(_campaign_when_released, *then) if gate is not None else None
         for fut in as_completed(futures):
             run_dir = futures[fut]
@@ -413,6 +413,19 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
         else:
             close()
     return sorted(lost), then_ran
+
+
+def _longest_first(todo: list[Path]) -> list[Path]:
+    """The runs in the order a pool starts them: the most raw data first (the files in each run
+    folder), so that a long run does not start last and keep one worker busy while the others
+    wait. Runs of the same size keep their order."""
+    def size(run_dir: Path) -> int:
+        try:
+            return sum(p.stat().st_size for p in run_dir.iterdir() if p.is_file())
+        except OSError:  # gone or unreadable: the run itself reports it
+            return 0
+
+    return sorted(todo, key=lambda run_dir: -size(run_dir))
 
 
 def _finish_campaign(out: Path, run_ids: list[str], params: Params, force: bool) -> None:
