@@ -3,7 +3,8 @@
 Run figures are laid out with fixed margins (no layout engine measuring them on each draw),
 so nothing else checks that a wide tick label still fits. These draw each figure with the
 widest labels a run can give (a day's time axis, negative values of several digits, small
-amplitudes) and look at where matplotlib put every piece of text.
+amplitudes) and look at where matplotlib put every piece of text. The campaign figure's left
+margin is measured for its run ids, short, long and too long to be drawn whole.
 """
 
 from __future__ import annotations
@@ -91,17 +92,21 @@ def _draw_all():
     figures.cwc_figure(curve, vehicle_name="CRH380A (head car, 8-car set)", limit=0.8)
 
 
+def _assert_laid_out(fig):
+    texts, box = _texts(fig)
+    assert texts
+    for text, ext in texts:
+        assert ext.x0 >= box.x0 - 0.5 and ext.x1 <= box.x1 + 0.5, f"{text!r} runs off the side: {ext}"
+        assert ext.y0 >= box.y0 - 0.5 and ext.y1 <= box.y1 + 0.5, f"{text!r} runs off the top or bottom: {ext}"
+    for (a, ea), (b, eb) in itertools.combinations(texts, 2):
+        assert not ea.overlaps(eb), f"{a!r} overlaps {b!r}"
+
+
 def test_every_label_of_every_run_figure_is_inside_the_figure_and_overlaps_no_other(drawn):
     _draw_all()
     assert len(drawn) == 8
     for fig in drawn:
-        texts, box = _texts(fig)
-        assert texts
-        for text, ext in texts:
-            assert ext.x0 >= box.x0 - 0.5 and ext.x1 <= box.x1 + 0.5, f"{text!r} runs off the side: {ext}"
-            assert ext.y0 >= box.y0 - 0.5 and ext.y1 <= box.y1 + 0.5, f"{text!r} runs off the top or bottom: {ext}"
-        for (a, ea), (b, eb) in itertools.combinations(texts, 2):
-            assert not ea.overlaps(eb), f"{a!r} overlaps {b!r}"
+        _assert_laid_out(fig)
 
 
 def test_the_check_sees_a_margin_too_narrow_for_the_labels(drawn, monkeypatch):
@@ -113,3 +118,38 @@ def test_the_check_sees_a_margin_too_narrow_for_the_labels(drawn, monkeypatch):
     off_side = [t for t, e in texts if e.x0 < box.x0 - 0.5]
     clashes = [(a, b) for (a, ea), (b, eb) in itertools.combinations(texts, 2) if ea.overlaps(eb)]
     assert off_side or clashes
+
+
+def _campaign_rows(names):
+    rng = np.random.default_rng(7)
+    rows = []
+    for name in names:
+        c, e = 0.1 + 0.01 * rng.standard_normal(), -12.5 + rng.standard_normal()  # negative E: wide tick labels
+        rows.append({"run_id": name, "fits": {"D3": {"C_per_deg": c, "E_per_m": e, "ci95": {
+            "C_per_deg": [c - 0.004, c + 0.004], "E_per_m": [e - 0.7, e + 0.7]}}}})
+    rows.append({"run_id": "FAILED_RUN", "fits": {}})  # a run without a fit gets no row
+    return rows
+
+
+@pytest.mark.parametrize(("names", "shown"), [
+    ([f"R{i:02d}" for i in range(8)], None),
+    ([f"2016-05-12_field_{i}_{'m' * (3 * i)}" for i in range(6)], None),
+    (["R1", "a-run-id-far-too-long-to-be-drawn-whole-beside-two-panels-on-one-page-of-this-width"], "shortened"),
+])
+def test_the_campaign_figure_labels_its_rows_with_the_run_ids_once_and_fits_them(drawn, names, shown):
+    pooled = {"C_per_deg": {"estimate": 0.1, "ci95": [0.095, 0.105]},
+              "E_per_m": {"estimate": -12.5, "ci95": [-13.0, -12.0]}}
+    figures.campaign_coefficients(_campaign_rows(names), pooled)
+    (fig,) = drawn
+    assert fig.get_layout_engine() is None  # margins measured, not found by a layout engine's extra draw
+    labels = [t.get_text() for t in fig.axes[0].get_yticklabels()]  # the first run at the top
+    assert fig.axes[0].get_ylim()[0] > fig.axes[0].get_ylim()[1]
+    if shown is None:
+        assert labels == names
+    else:  # the long id's start and end, an ellipsis between, and no wider than the limit
+        assert labels[0] == names[0] and labels[1] != names[1]
+        head, tail = labels[1].split("…")
+        assert names[1].startswith(head) and names[1].endswith(tail) and len(head) > 10 and len(tail) > 10
+        assert figures.text_width_in([labels[1]], 7) <= figures.NAME_MAX_IN
+    assert not fig.axes[1].yaxis.get_tick_params()["labelleft"]  # the rows are named once, at the left
+    _assert_laid_out(fig)

@@ -31,33 +31,28 @@ COLORS = {"D": "#1f3b73", "roll": "#b5441b", "lateral": "#2a7f62", "D3": "#e08a0
 MARGINS_IN = {"left": 0.72, "right": 0.25, "top": 0.28, "bottom": 0.46, "hgap": 0.5, "wgap": 0.62}
 
 
-def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = False, *, fixed: bool = True,
-            **margins: float):
-    """A figure of ``nrows`` × ``ncols`` panels, the full report width.
+def _figure(height_in: float, nrows: int = 1, ncols: int = 1, sharex: bool = False, **margins: float):
+    """A figure of ``nrows`` × ``ncols`` panels, the full report width, laid out with fixed margins.
 
-    ``fixed``: laid out with :data:`MARGINS_IN` (any of them overridden by ``margins``), for
-    panels with numeric ticks. Figures whose tick labels are names of any length (run ids)
-    use matplotlib's constrained layout instead, which measures them, at about twice the cost.
+    :data:`MARGINS_IN`, any of them overridden by ``margins``: for panels with numeric ticks,
+    or with a margin measured for tick labels that are names (run ids, :func:`text_width_in`).
+    No layout engine measures the labels on an extra draw of each figure.
     """
     import matplotlib
     from matplotlib.figure import Figure
 
-    if fixed:
-        m = {**MARGINS_IN, **margins}
-        hgap = 0.18 if sharex else m["hgap"]  # shared x: only the bottom panel has tick labels
-        inner_w = (WIDTH_IN - m["left"] - m["right"] - (ncols - 1) * m["wgap"]) / ncols
-        inner_h = (height_in - m["top"] - m["bottom"] - (nrows - 1) * hgap) / nrows
-        grid = {"left": m["left"] / WIDTH_IN, "right": 1 - m["right"] / WIDTH_IN,
-                "bottom": m["bottom"] / height_in, "top": 1 - m["top"] / height_in,
-                "wspace": m["wgap"] / inner_w, "hspace": hgap / inner_h}
-        fig = Figure(figsize=(WIDTH_IN, height_in))
-        # titles at the top edge: nothing is drawn above a panel, so matplotlib need not measure
-        # every tick label at each draw to find room for them
-        with matplotlib.rc_context({"axes.titley": 1.0}):
-            axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid)
-    else:
-        fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
-        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    m = {**MARGINS_IN, **margins}
+    hgap = 0.18 if sharex else m["hgap"]  # shared x: only the bottom panel has tick labels
+    inner_w = (WIDTH_IN - m["left"] - m["right"] - (ncols - 1) * m["wgap"]) / ncols
+    inner_h = (height_in - m["top"] - m["bottom"] - (nrows - 1) * hgap) / nrows
+    grid = {"left": m["left"] / WIDTH_IN, "right": 1 - m["right"] / WIDTH_IN,
+            "bottom": m["bottom"] / height_in, "top": 1 - m["top"] / height_in,
+            "wspace": m["wgap"] / inner_w, "hspace": hgap / inner_h}
+    fig = Figure(figsize=(WIDTH_IN, height_in))
+    # titles at the top edge: nothing is drawn above a panel, so matplotlib need not measure
+    # every tick label at each draw to find room for them
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3, linewidth=0.5)
         ax.tick_params(labelsize=8)
@@ -229,30 +224,67 @@ def cerr_bars(peaks: list[dict], models: list[str]) -> Image:
     return to_svg(fig)
 
 
+def text_width_in(texts: list[str], fontsize: float) -> float:
+    """The width of the widest of ``texts`` as the figures set it (DejaVu Sans at ``fontsize``), in inches."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import text_to_path
+
+    prop = FontProperties(family=_RC["font.family"], size=fontsize)
+    return max((text_to_path.get_text_width_height_descent(t, prop, ismath=False)[0] for t in texts),
+               default=0.0) / 72.0
+
+
+#: The widest a run id is drawn (inches, at the figure's 7 pt: about 60 characters); a longer
+#: one is shortened in its middle, with an ellipsis. The campaign report's table has it whole.
+NAME_MAX_IN = 3.0
+#: What a y tick label needs beside its width: the tick and its pad (3.5 + 3.5 pt), and a little air.
+_TICK_ROOM_IN = 0.15
+#: A renderer's hinting sets text up to about 3 % wider than its outlines measure.
+_HINTED = 1.05
+
+
+def _fit_name(name: str, max_in: float, fontsize: float) -> str:
+    """``name``, or as much of its start and its end as fits in ``max_in`` with an ellipsis between."""
+    if text_width_in([name], fontsize) <= max_in:
+        return name
+    keep = len(name) - 1
+    while keep > 2:
+        short = f"{name[: (keep + 1) // 2]}…{name[len(name) - keep // 2:]}"
+        if text_width_in([short], fontsize) <= max_in:
+            return short
+        keep -= 1
+    return name[:2] + "…"
+
+
 def campaign_coefficients(rows: list[dict], pooled: dict | None) -> Image:
-    """Each run's C and E with its 95 % interval, and the pooled value as a band."""
+    """Each run's C and E with its 95 % interval, and the pooled value as a band.
+
+    The run ids label the rows once, at the left: the panels share their rows. The left
+    margin is measured for the widest id, so no layout engine has to measure the labels on
+    an extra draw.
+    """
     from matplotlib.ticker import MaxNLocator
 
-    fig, axes = _figure(2.6, 1, 2, fixed=False)  # run ids of any length
-    for ax, key, label in ((axes[0, 0], "C_per_deg", "C (1/deg)"), (axes[0, 1], "E_per_m", "E (1/m)")):
-        names, est, lo, hi = [], [], [], []
-        for r in rows:
-            fit = (r.get("fits") or {}).get("D3")
-            if fit:
-                names.append(r["run_id"])
-                est.append(fit[key])
-                lo.append(fit[key] - fit["ci95"][key][0])
-                hi.append(fit["ci95"][key][1] - fit[key])
-        y = np.arange(len(names))
+    fitted = [(r["run_id"], r["fits"]["D3"]) for r in rows if (r.get("fits") or {}).get("D3")]
+    names = [_fit_name(name, NAME_MAX_IN, 7) for name, _ in fitted]
+    fig, axes = _figure(2.6, 1, 2, left=_HINTED * text_width_in(names, 7) + _TICK_ROOM_IN, wgap=0.3, top=0.15)
+    left, right = axes[0, 0], axes[0, 1]
+    right.sharey(left)
+    right.tick_params(labelleft=False)
+    y = np.arange(len(names))
+    for ax, key, label in ((left, "C_per_deg", "C (1/deg)"), (right, "E_per_m", "E (1/m)")):
+        est = [fit[key] for _, fit in fitted]
+        lo = [fit[key] - fit["ci95"][key][0] for _, fit in fitted]
+        hi = [fit["ci95"][key][1] - fit[key] for _, fit in fitted]
         ax.errorbar(est, y, xerr=[lo, hi], fmt="o", color=COLORS["D"], markersize=4, capsize=3)
         if pooled and key in pooled:
             p = pooled[key]
             ax.axvspan(p["ci95"][0], p["ci95"][1], color=COLORS["D3"], alpha=0.2)
             ax.axvline(p["estimate"], color=COLORS["D3"], linewidth=1.0)
-        ax.set_yticks(y, names, fontsize=7)
         ax.set_xlabel(label, fontsize=8)
         ax.xaxis.set_major_locator(MaxNLocator(5))
-        ax.invert_yaxis()
+    left.set_yticks(y, names, fontsize=7)
+    left.invert_yaxis()  # the first run at the top (the axes share it)
     return to_svg(fig)
 
 
