@@ -88,13 +88,18 @@ class _WorkerContext(SpawnContext):
         return process
 
 
-def _context(threads: int):
-    # The pool's semaphores are registered with multiprocessing's resource tracker, a process
-    # that outlives a SIGKILLed parent, frees them, and then warns that it had to. It is started
-    # with this process's -W options: the freeing stays, the warning goes.
+def _quiet_resource_tracker() -> None:
+    """Before this process makes its first semaphore: the pool's semaphores (and a gate's) are
+    registered with multiprocessing's resource tracker, a process that outlives a SIGKILLed
+    parent, frees them, and then warns that it had to. It is started, with the first
+    semaphore, with this process's -W options: the freeing stays, the warning goes."""
     quiet = "ignore:resource_tracker:UserWarning"
     if quiet not in sys.warnoptions:
         sys.warnoptions.append(quiet)
+
+
+def _context(threads: int):
+    _quiet_resource_tracker()
     return _WorkerContext(threads)
 
 
@@ -113,6 +118,7 @@ class Gate:
     def __init__(self) -> None:
         import multiprocessing
 
+        _quiet_resource_tracker()
         ctx = multiprocessing.get_context("spawn")
         self._said, self._go = ctx.Event(), ctx.Event()
 
