@@ -267,7 +267,9 @@ def campaign_coefficients(rows: list[dict], pooled: dict | None) -> Image:
 
     fitted = [(r["run_id"], r["fits"]["D3"]) for r in rows if (r.get("fits") or {}).get("D3")]
     names = [_fit_name(name, NAME_MAX_IN, 7) for name, _ in fitted]
-    fig, axes = _figure(2.6, 1, 2, left=_HINTED * text_width_in(names, 7) + _TICK_ROOM_IN, wgap=0.3, top=0.15)
+    # at least room for half of an x tick label of six characters at the left edge of the panel
+    left_in = max(_HINTED * text_width_in(names, 7) + _TICK_ROOM_IN, 0.35)
+    fig, axes = _figure(2.6, 1, 2, left=left_in, wgap=0.45, top=0.15)  # wgap: two half tick labels
     left, right = axes[0, 0], axes[0, 1]
     right.sharey(left)
     right.tick_params(labelleft=False)
