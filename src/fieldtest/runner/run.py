@@ -360,24 +360,25 @@ def _run_id_or_folder(run_dir: Path) -> str:
 
 
 def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, finish, kwargs: dict,
-             then: tuple | None = None) -> tuple[list[Path], bool]:
+             campaign_step: tuple | None = None) -> tuple[list[Path], bool]:
     """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed.
 
-    ``then``, the campaign step's arguments (a local pool only), is queued behind the runs:
-    the first worker to run out of runs loads the step's libraries while the others finish,
-    then waits for the parent, which lets it go on once every run is back and none was lost.
-    Returns the lost runs and whether ``then`` ran there (if it raised, or was called off,
+    ``campaign_step``, :func:`_finish_campaign`'s arguments (a local pool only), is queued
+    behind the runs: the first worker to run out of runs loads the step's libraries while the
+    others finish, then waits for the parent, which lets it go on once every run is back and
+    none was lost.
+    Returns the lost runs and whether the step ran there (if it raised, or was called off,
     the caller runs it itself and sees any error).
     """
     from concurrent.futures.process import BrokenProcessPool
 
     lost = []
-    gate = pool.Gate() if then is not None and scheduler is None else None
+    gate = pool.Gate() if campaign_step is not None and scheduler is None else None
     executor, close = pool.executor(jobs, scheduler, threads=kwargs.get("threads", 1), gate=gate)
-    interrupted, then_ran = False, False
+    interrupted, step_ran = False, False
     try:
         futures = {executor.submit(process_run, run_dir, out, **kwargs): run_dir for run_dir in _longest_first(todo)}
-        after = executor.submit(_campaign_when_released, *then) if gate is not None else None
+        after = executor.submit(_campaign_when_released, *campaign_step) if gate is not None else None
         for fut in as_completed(futures):
             run_dir = futures[fut]
             try:
@@ -395,7 +396,7 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
             else:
                 gate.open()
             try:
-                then_ran = after.result()
+                step_ran = after.result()
             except Exception:  # the caller runs it again in its own process, where its error is reported
                 pass
     except BaseException:
@@ -408,11 +409,11 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
             # still held, so nothing else writes there
             for run_dir in todo:
                 remove_temporaries(out / _run_id_or_folder(run_dir))
-            if then is not None:  # and those of the campaign step's files
+            if campaign_step is not None:  # and those of the campaign step's files
                 remove_temporaries(out, recursive=False)
         else:
             close()
-    return sorted(lost), then_ran
+    return sorted(lost), step_ran
 
 
 def _longest_first(todo: list[Path]) -> list[Path]:
@@ -501,7 +502,7 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
         lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
-                                       then=None if not campaign or scheduler else campaign_step)
+                                       campaign_step=None if not campaign or scheduler else campaign_step)
         # A worker that dies breaks the pool, and every run it still held fails with it. Each of
         # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
         # again fails by itself and takes no other run with it.
