@@ -231,6 +231,36 @@ def test_mdf4_declared_rad_against_run_toml_deg_fails(tmp_path):
     _check(tables)
 
 
+def _unfinalize(path: Path) -> None:
+    """Set the identification block's unfinalized flags (bytes 60-61), as a logger that lost power leaves them."""
+    with path.open("r+b") as f:
+        f.seek(60)
+        f.write((1).to_bytes(2, "little"))
+
+
+def test_an_unfinalized_mdf4_is_read_from_a_copy_that_is_never_left_behind(tmp_path, monkeypatch):
+    import tempfile
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # the temporary folder of the process
+    run = tmp_path / "R"
+    run.mkdir()
+    _mdf(run / "p.mf4", [("CAN", [(ROLL, T, "roll", "deg"), (LAT, T, "lateral", "m")])])
+    _unfinalize(run / "p.mf4")
+    raw = (run / "p.mf4").read_bytes()
+    outcome, tables = ingest(write_run(run, _posture("mdf4", "p.mf4")), tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    _check(tables)
+    assert (run / "p.mf4").read_bytes() == raw  # asammdf finalized its copy, not the file
+    assert list(scratch.iterdir()) == []
+
+    (run / "p.mf4").write_bytes(raw[:64] + bytes(range(256)) * 2)  # unfinalized, and broken after its first block
+    outcome, _ = ingest(write_run(run, _posture("mdf4", "p.mf4")), tmp_path / "out2")
+    assert "is not a readable MDF4 file" in error_of(outcome)
+    assert list(scratch.iterdir()) == []  # before: asammdf kept its copy of a file it could not read
+
+
 def test_int16_raw_counts_fail_until_scaled(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -3,10 +3,15 @@
 Every group's master channel counts seconds from the measurement start in the header, so
 channels of other groups (GPS or speed at 10 Hz beside forces at 260 Hz) are put on the
 time base of the first requested channel, never extrapolated past their own span.
+
+A logger that lost power leaves its file unfinalized. asammdf then reads a copy, which it
+finalizes, in its temporary folder; that folder is one of ours, removed once the file is read,
+so a copy is never left behind (asammdf keeps it when the read fails).
 """
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +26,9 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
     """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
     from asammdf import MDF
 
-    with quiet("asammdf"):
+    with quiet("asammdf"), tempfile.TemporaryDirectory(prefix="fieldtest-mdf4-", ignore_cleanup_errors=True) as scratch:
         try:
-            mdf = MDF(path)
+            mdf = MDF(path, temporary_folder=scratch)
         except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
             raise IngestError(f"is not a readable MDF4 file: {first_line(exc)}") from exc
         try:
