@@ -304,6 +304,25 @@ def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
         np.testing.assert_array_equal(got, want)
 
 
+def test_a_unit_conversion_leaves_dask_unimported_and_importable():
+    """Where dask is installed, importing pint imports it (0.3-0.4 s with jinja2, yaml and toolz);
+    fieldtest's units import pint without it, and dask still imports afterwards. A process that
+    has dask already (a Dask worker) gives pint dask as it is."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("dask")
+    alone = ("import sys; from fieldtest.io.units import signal_conversion; "
+             "print(round(signal_conversion('roll', 'rad')[0], 6), 'dask' in sys.modules); "
+             "import dask, pint.compat; print(dask.__name__, pint.compat.HAS_DASK)")
+    done = subprocess.run([sys.executable, "-c", alone], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["57.29578", "False", "dask", "False"], done.stderr
+    worker = ("import dask; from fieldtest.io.units import registry; registry(); "
+              "import pint.compat; print(pint.compat.HAS_DASK)")
+    done = subprocess.run([sys.executable, "-c", worker], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["True"], done.stderr
+
+
 def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path):
     """pyarrow's pa.table and to_numpy import pandas (a quarter of a second), and a cast of its booleans
     pyarrow.compute (a tenth); fieldtest goes around them."""

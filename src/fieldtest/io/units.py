@@ -8,6 +8,31 @@ from fieldtest.core.signals import KIND_UNITS, SIGNALS
 from fieldtest.errors import UnitError
 
 
+def _pint():
+    """pint, imported without dask where this process has not imported dask already.
+
+    When dask is installed (the ``dask`` extra), importing pint imports ``dask.base`` too,
+    with jinja2, yaml and toolz: 0.3-0.4 s in every process that converts a unit, a quarter
+    of the ingest of a one-hour Parquet source. pint only wants it to recognise dask arrays,
+    and fieldtest never gives pint one. For the import, ``sys.modules`` holds None for dask,
+    which makes ``importlib.util.find_spec('dask')``, pint's test, say that dask is absent;
+    the entry is removed right after, so that dask itself still imports.
+    """
+    import sys
+
+    if "pint" in sys.modules or "dask" in sys.modules:
+        import pint
+
+        return pint
+    sys.modules["dask"] = None
+    try:
+        import pint
+    finally:
+        if "dask" in sys.modules and sys.modules["dask"] is None:
+            del sys.modules["dask"]
+    return pint
+
+
 @lru_cache(maxsize=1)
 def registry():
     """The shared pint registry, built once per process.
@@ -16,7 +41,7 @@ def registry():
     (in the user's cache folder) makes it about 0.04 s. Where that folder cannot be used,
     the definitions are parsed.
     """
-    import pint
+    pint = _pint()
 
     try:
         return pint.UnitRegistry(cache_folder=":auto:")
@@ -40,9 +65,8 @@ def conversion(unit: str, kind: str) -> tuple[float, float]:
     UnitError
         When pint does not know ``unit`` or it is not a unit of ``kind``.
     """
-    import pint
-
     ureg = registry()
+    pint = _pint()
     target = KIND_UNITS[kind][0]
     if kind == "acceleration" and unit.strip() == "g":
         raise UnitError("unit 'g' is the gram, a mass; for standard gravity (9.80665 m/s²) write 'g0'", value=unit)
@@ -94,8 +118,7 @@ def declared_unit(text: str | None, kind: str) -> str | None:
 
 def _unparsable() -> tuple[type[Exception], ...]:
     """What pint raises on a string that is no unit (its parser is not consistent about it)."""
-    import pint
-
+    pint = _pint()
     return (pint.errors.UndefinedUnitError, AttributeError, ValueError, TypeError, AssertionError)
 
 
