@@ -239,6 +239,9 @@ def _unfinalize(path: Path) -> None:
 
 
 def test_an_unfinalized_mdf4_is_read_from_a_copy_that_is_never_left_behind(tmp_path, monkeypatch):
+    import contextlib
+    import os
+    import shutil
     import tempfile
 
     scratch = tmp_path / "tmp"
@@ -256,9 +259,24 @@ def test_an_unfinalized_mdf4_is_read_from_a_copy_that_is_never_left_behind(tmp_p
     assert list(scratch.iterdir()) == []
 
     (run / "p.mf4").write_bytes(raw[:64] + bytes(range(256)) * 2)  # unfinalized, and broken after its first block
+    open_when_removed = []
+    rmtree = shutil.rmtree
+
+    def spy(path, *args, **kwargs):  # what the process still has open in the folder as it is removed
+        fds = Path("/proc/self/fd")
+        for fd in fds.iterdir() if fds.is_dir() else ():
+            with contextlib.suppress(OSError):
+                if os.readlink(fd).startswith(str(path)):
+                    open_when_removed.append(os.readlink(fd))
+        return rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(shutil, "rmtree", spy)
     outcome, _ = ingest(write_run(run, _posture("mdf4", "p.mf4")), tmp_path / "out2")
     assert "is not a readable MDF4 file" in error_of(outcome)
     assert list(scratch.iterdir()) == []  # before: asammdf kept its copy of a file it could not read
+    # the half-made MDF's own temporary file is closed first: removed while open, its finalizer
+    # failed later to remove it again, and Python printed 'Exception ignored in ...'
+    assert open_when_removed == []
 
 
 def test_int16_raw_counts_fail_until_scaled(tmp_path):

@@ -26,7 +26,8 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
     """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
     from asammdf import MDF
 
-    with quiet("asammdf"), tempfile.TemporaryDirectory(prefix="fieldtest-mdf4-", ignore_cleanup_errors=True) as scratch:
+    # the folder outlives quiet(), which frees a half-made MDF, and with it its open temporary file, on an error
+    with tempfile.TemporaryDirectory(prefix="fieldtest-mdf4-", ignore_cleanup_errors=True) as scratch, quiet("asammdf"):
         try:
             mdf = MDF(path, temporary_folder=scratch)
         except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
