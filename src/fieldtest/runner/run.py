@@ -363,10 +363,10 @@ def _in_pool(todo: list[Path], out: Path, jobs: int, scheduler: str | None, fini
              campaign_step: tuple | None = None) -> tuple[list[Path], bool]:
     """Process ``todo`` in a pool; the runs lost to a dead worker (a broken pool) are returned, not failed.
 
-    ``campaign_step``, :func:`_finish_campaign`'s arguments (a local pool only), is queued
-    behind the runs: the first worker to run out of runs loads the step's libraries while the
-    others finish, then waits for the parent, which lets it go on once every run is back and
-    none was lost.
+    ``campaign_step``, :func:`_finish_campaign`'s arguments, is queued behind the runs of a
+    local pool (with a scheduler, the caller takes it): the first worker to run out of runs
+    loads the step's libraries while the others finish, then waits for the parent, which lets
+    it go on once every run is back and none was lost.
     Returns the lost runs and whether the step ran there (if it raised, or was called off,
     the caller runs it itself and sees any error).
     """
@@ -502,7 +502,7 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
             finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
     else:
         lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
-                                       campaign_step=None if not campaign or scheduler else campaign_step)
+                                       campaign_step=campaign_step if campaign else None)
         # A worker that dies breaks the pool, and every run it still held fails with it. Each of
         # those runs gets one retry, alone in a fresh worker, so that a run that kills its worker
         # again fails by itself and takes no other run with it.
