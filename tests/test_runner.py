@@ -258,6 +258,7 @@ def test_a_pool_starts_the_runs_with_the_most_raw_data_first(tmp_path):
     assert [p.name for p in order] == ["R2", "R4", "R1", "R3", "R5"]  # equal sizes keep their order
 
 
+@POOLS  # its events are named semaphores in /dev/shm, which the pool tests count
 def test_a_gate_says_go_or_give_up_once_the_parent_has_decided():
     import threading
 
