@@ -117,6 +117,44 @@ def test_markup_in_a_description_reaches_the_pdf_as_text(tmp_path):
     assert squash(markup) in squash(text)
 
 
+def test_a_pdf_typesetting_killed_leaves_nothing_in_tmp_and_the_next_report_removes_its_files(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from pypdf import PdfReader
+    from synth import simple_sources
+
+    from fieldtest.io.writers import write_run
+    from fieldtest.report.build import build_run_report
+    from fieldtest.runner.run import process_run
+
+    run = write_run(tmp_path / "raw" / "KILL", simple_sources(duration_s=30.0), fmt="csv", run_id="KILL",
+                    vehicle="crh2-paper")
+    assert process_run(run, tmp_path / "out").ok
+    root = tmp_path / "out" / "KILL"
+    before = (root / "report.pdf").read_bytes()
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    # the report rebuilt in a process that is killed (SIGKILL: no clean-up runs) as Typst starts
+    child = ("import os, signal, sys, typst\n"
+             "from pathlib import Path\n"
+             "from fieldtest.report.build import build_run_report\n"
+             "typst.compile = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)\n"
+             "build_run_report(Path(sys.argv[1]))\n")
+    done = subprocess.run([sys.executable, "-c", child, str(root)], env={**os.environ, "TMPDIR": str(tmp)},
+                          capture_output=True, timeout=300)
+    assert done.returncode == -signal.SIGKILL, done.stderr.decode()
+    assert list(tmp.glob("fieldtest-pdf-*")) == []  # nothing left in the system's temporary folder
+    left = list(root.glob(".report.pdf.*.tmp"))
+    assert len(left) == 1 and (left[0] / "document.json").is_file()  # it was typesetting beside the PDF
+    assert (root / "report.pdf").read_bytes() == before  # the PDF of the last report is whole
+    build_run_report(root)
+    assert list(root.glob(".report.pdf.*.tmp")) == []
+    assert len(PdfReader(root / "report.pdf").pages) >= 1
+
+
 def test_pdf_has_pages_and_the_numbers_as_text(run_report):
     from pypdf import PdfReader
 

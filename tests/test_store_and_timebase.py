@@ -91,6 +91,10 @@ def test_remove_temporaries_takes_only_temporary_files(tmp_path):
         write_bytes(path, b"whole")
     for path in killed:
         path.write_bytes(b"half")
+    scratch = tmp_path / "R01" / ".report.pdf.q7w2.tmp"  # a PDF's typesetting folder, killed
+    (scratch / "figures").mkdir(parents=True)
+    (scratch / "figures" / "figure-0.svg").write_bytes(b"<svg/>")
+    killed.append(scratch)
     assert sorted(remove_temporaries(tmp_path)) == sorted(killed)
     assert all(p.exists() for p in kept) and not any(p.exists() for p in killed)
     assert remove_temporaries(tmp_path / "not-there") == []

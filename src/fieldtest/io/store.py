@@ -11,6 +11,7 @@ import contextlib
 import glob
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -42,13 +43,32 @@ def remove_temporaries(folder: Path, *, recursive: bool = True) -> list[Path]:
     output lock is held).
     """
     removed = []
-    pattern = ".*.*.tmp*"  # the names atomic_path gives its temporary files
+    pattern = ".*.*.tmp*"  # the names atomic_path and scratch_folder give their temporary files and folders
     for tmp in folder.rglob(pattern) if recursive else folder.glob(pattern):
-        if tmp.is_file():
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+            removed.append(tmp)
+        elif tmp.is_file():
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
                 removed.append(tmp)
     return removed
+
+
+@contextlib.contextmanager
+def scratch_folder(path: Path) -> Iterator[Path]:
+    """A temporary folder beside ``path``, for a library that makes ``path`` only from files (Typst); removed after.
+
+    It is named as :func:`atomic_path` names its temporary files, and lies in the output folder
+    rather than in the system's temporary folder: the folder a killed process left behind is
+    removed by the next scratch folder for the same ``path``, or by :func:`remove_temporaries`.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent) as tmp:
+        yield Path(tmp)
 
 
 @contextlib.contextmanager
@@ -313,6 +333,8 @@ __all__ = [
     "read_json",
     "read_table",
     "read_table_meta",
+    "remove_temporaries",
+    "scratch_folder",
     "write_bytes",
     "write_json",
     "write_table",

@@ -14,7 +14,7 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 
-from fieldtest.io.store import write_bytes
+from fieldtest.io.store import scratch_folder, write_bytes
 from fieldtest.report.campaign_report import campaign_document
 from fieldtest.report.document import Document
 from fieldtest.report.run_report import run_document
@@ -44,38 +44,48 @@ def _font_dirs() -> list[str]:
     return [str(Path(matplotlib.get_data_path()) / "fonts" / "ttf")]
 
 
-def render_pdf(doc: Document) -> bytes:
+def render_pdf(doc: Document, *, workdir: Path | None = None) -> bytes:
     """The document as PDF: A4, a running header, page numbers, table headers repeated on each page.
+
+    Typst typesets from files: the document's data, its template and its figures are written
+    to ``workdir``, an empty folder the caller removes (by default a temporary folder of the
+    system's, removed here).
 
     Raises
     ------
     RuntimeError
         When Typst cannot typeset it, with Typst's own message.
     """
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="fieldtest-pdf-") as tmp:
+            return render_pdf(doc, workdir=Path(tmp))
     import typst
 
-    with tempfile.TemporaryDirectory(prefix="fieldtest-pdf-") as tmp:
-        root = Path(tmp)
-        names = {}
-        for i, figure in enumerate(doc.figures()):
-            name = f"figure-{i}.{figure.image.kind}"
-            (root / name).write_bytes(figure.image.data)
-            names[id(figure.image)] = name
-        (root / "document.json").write_text(json.dumps(doc.as_data(names), ensure_ascii=False), encoding="utf-8")
-        (root / "document.typ").write_bytes((TEMPLATES / "document.typ").read_bytes())
-        try:
-            return typst.compile(str(root / "document.typ"), root=str(root), font_paths=_font_dirs(),
-                                 ignore_system_fonts=True, format="pdf")
-        except typst.TypstError as exc:  # pragma: no cover - a template bug, not an input problem
-            raise RuntimeError(f"Typst could not typeset the PDF: {exc.message}") from exc
+    names = {}
+    for i, figure in enumerate(doc.figures()):
+        name = f"figure-{i}.{figure.image.kind}"
+        (workdir / name).write_bytes(figure.image.data)
+        names[id(figure.image)] = name
+    (workdir / "document.json").write_text(json.dumps(doc.as_data(names), ensure_ascii=False), encoding="utf-8")
+    (workdir / "document.typ").write_bytes((TEMPLATES / "document.typ").read_bytes())
+    try:
+        return typst.compile(str(workdir / "document.typ"), root=str(workdir), font_paths=_font_dirs(),
+                             ignore_system_fonts=True, format="pdf")
+    except typst.TypstError as exc:  # pragma: no cover - a template bug, not an input problem
+        raise RuntimeError(f"Typst could not typeset the PDF: {exc.message}") from exc
 
 
 def _write_report(doc: Document, folder: Path, stem: str, *, pdf: bool) -> list[Path]:
     write_bytes(folder / f"{stem}.html", render_html(doc).encode("utf-8"))
     written = [folder / f"{stem}.html"]
     if pdf:
-        write_bytes(folder / f"{stem}.pdf", render_pdf(doc))
-        written.append(folder / f"{stem}.pdf")
+        target = folder / f"{stem}.pdf"
+        # typeset in the output folder: a process killed meanwhile leaves its files where the
+        # next report (or the clean-up after an interrupted pool) removes them, not in /tmp
+        with scratch_folder(target) as work:
+            data = render_pdf(doc, workdir=work)
+        write_bytes(target, data)
+        written.append(target)
     return written
 
 
