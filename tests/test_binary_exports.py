@@ -279,6 +279,43 @@ def test_an_unfinalized_mdf4_is_read_from_a_copy_that_is_never_left_behind(tmp_p
     assert open_when_removed == []
 
 
+def test_a_run_killed_while_asammdf_reads_its_copy_leaves_the_copy_for_its_next_run_to_remove(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    run = tmp_path / "R"
+    run.mkdir()
+    _mdf(run / "p.mf4", [("CAN", [(ROLL, T, "roll", "deg"), (LAT, T, "lateral", "m")])])
+    _unfinalize(run / "p.mf4")
+    raw = (run / "p.mf4").read_bytes()
+    write_run(run, _posture("mdf4", "p.mf4"))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    # SIGKILL (no clean-up runs) once asammdf has made its finalized copy and is reading it
+    child = ("import os, signal, sys, asammdf\n"
+             "from pathlib import Path\n"
+             "real = asammdf.MDF\n"
+             "def killed(*args, **kwargs):\n"
+             "    real(*args, **kwargs)\n"
+             "    os.kill(os.getpid(), signal.SIGKILL)\n"
+             "asammdf.MDF = killed\n"
+             "from fieldtest.runner.run import process_run\n"
+             "process_run(Path(sys.argv[1]), Path(sys.argv[2]), stages=('ingest',))\n")
+    done = subprocess.run([sys.executable, "-c", child, str(run), str(tmp_path / "out")],
+                          env={**os.environ, "TMPDIR": str(tmp)}, capture_output=True, timeout=300)
+    assert done.returncode == -signal.SIGKILL, done.stderr.decode()
+    assert list(tmp.iterdir()) == []  # before: the copy stayed in the system's temporary folder
+    left = list((tmp_path / "out" / "R" / "ingest").glob(".posture.parquet.*.tmp"))
+    assert len(left) == 1 and any(p.is_file() for p in left[0].iterdir())  # the copy, beside the target
+    assert (run / "p.mf4").read_bytes() == raw
+    outcome, tables = ingest(run, tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    _check(tables)
+    assert list((tmp_path / "out" / "R" / "ingest").glob(".*")) == []
+
+
 def test_int16_raw_counts_fail_until_scaled(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq

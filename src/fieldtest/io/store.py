@@ -57,17 +57,20 @@ def remove_temporaries(folder: Path, *, recursive: bool = True) -> list[Path]:
 
 @contextlib.contextmanager
 def scratch_folder(path: Path) -> Iterator[Path]:
-    """A temporary folder beside ``path``, for a library that makes ``path`` only from files (Typst); removed after.
+    """A temporary folder beside ``path`` for the files a library makes on the way to it; removed after.
 
-    It is named as :func:`atomic_path` names its temporary files, and lies in the output folder
-    rather than in the system's temporary folder: the folder a killed process left behind is
-    removed by the next scratch folder for the same ``path``, or by :func:`remove_temporaries`.
+    For Typst, which typesets a PDF from files, and asammdf, which reads an unfinalized MDF4
+    from a finalized copy. It is named as :func:`atomic_path` names its temporary files, and
+    lies in the output folder rather than in the system's temporary folder: the folder a killed
+    process left behind is removed by the next scratch folder for the same ``path``, or by
+    :func:`remove_temporaries`.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
         if stale.is_dir() and not stale.is_symlink():
             shutil.rmtree(stale, ignore_errors=True)
-    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent) as tmp:
+    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent,
+                                     ignore_cleanup_errors=True) as tmp:
         yield Path(tmp)
 
 

@@ -20,7 +20,7 @@ from fieldtest.io.digest import sha256_file
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
-from fieldtest.io.store import META_KEY, dumps_json, hold, write_table
+from fieldtest.io.store import META_KEY, dumps_json, hold, scratch_folder, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -136,7 +136,10 @@ def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenS
             raise exc.within(**where) from exc
         dtypes = {}
     else:
-        raw = read_source(path, spec, _wanted(ctx, source), source=source)
+        # the reader's scratch files (asammdf's copy of an unfinalized MDF4, as large as the file)
+        # go beside the target: a run killed meanwhile leaves them where its next run removes them
+        with scratch_folder(target) as scratch:
+            raw = read_source(path, spec, _wanted(ctx, source), source=source, scratch=scratch)
         conversions, warnings = _conversions(spec, source, raw.units, where)
         start = _utc(spec.start or raw.start, zone)
         _describe(meta, conversions, start, declared=raw.units, resampled=raw.resampled)

@@ -9,6 +9,7 @@ column, the value and the run.toml key that would fix it.
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 from fieldtest.errors import IngestError
@@ -22,8 +23,12 @@ READERS: dict[str, Reader] = {"parquet": parquet.read, "tdms": tdms.read, "mdf4"
 __all__ = ["READERS", "RawSource", "Wanted", "check_file", "read_source"]
 
 
-def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: str) -> RawSource:
+def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: str,
+                scratch: Path | None = None) -> RawSource:
     """Read the ``wanted`` columns of a binary source (parquet, tdms, mdf4) at ``path``.
+
+    ``scratch``: an empty folder for the reader's own files, which the caller removes (by
+    default a temporary folder of the system's, removed here).
 
     Raises
     ------
@@ -35,9 +40,12 @@ def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: s
     if spec.format not in READERS:
         raise ValueError(f"read_source reads {sorted(READERS)}; {spec.format} is streamed (fieldtest.io.readers.csv)")
     check_file(path, source=source)
+    if scratch is None:
+        with tempfile.TemporaryDirectory(prefix="fieldtest-read-", ignore_cleanup_errors=True) as tmp:
+            return read_source(path, spec, wanted, source=source, scratch=Path(tmp))
     where = {"file": str(path), "source": source}
     try:
-        raw = READERS[spec.format](path, spec, wanted)
+        raw = READERS[spec.format](path, spec, wanted, scratch)
     except IngestError as exc:
         raise exc.within(**where) from exc
     except Exception as exc:  # a library meets content no reader foresaw: still a message, never a crash

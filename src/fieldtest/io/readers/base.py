@@ -54,9 +54,13 @@ class RawSource:
 
 
 class Reader(Protocol):
-    """Read the ``wanted`` columns of ``path``; the first one sets the time base when ``spec.time`` is unset."""
+    """Read the ``wanted`` columns of ``path``; the first one sets the time base when ``spec.time`` is unset.
 
-    def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource: ...
+    ``scratch`` is an empty folder for any file the reader's library must make on the way
+    (asammdf's finalized copy of an unfinalized MDF4); the caller removes it.
+    """
+
+    def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource: ...
 
 
 T = TypeVar("T")

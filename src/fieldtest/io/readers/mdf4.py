@@ -5,13 +5,12 @@ channels of other groups (GPS or speed at 10 Hz beside forces at 260 Hz) are put
 time base of the first requested channel, never extrapolated past their own span.
 
 A logger that lost power leaves its file unfinalized. asammdf then reads a copy, which it
-finalizes, in its temporary folder; that folder is one of ours, removed once the file is read,
-so a copy is never left behind (asammdf keeps it when the read fails).
+finalizes, in its temporary folder: the reader's ``scratch`` folder, which the caller removes
+once the file is read, so a copy is never left behind (asammdf keeps it when the read fails).
 """
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +21,14 @@ from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_col
 from fieldtest.io.runconfig import SourceSpec
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
     """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
     from asammdf import MDF
 
-    # the folder outlives quiet(), which frees a half-made MDF, and with it its open temporary file, on an error
-    with tempfile.TemporaryDirectory(prefix="fieldtest-mdf4-", ignore_cleanup_errors=True) as scratch, quiet("asammdf"):
+    # scratch outlives quiet(), which frees a half-made MDF, and with it its open temporary file, on an error
+    with quiet("asammdf"):
         try:
-            mdf = MDF(path, temporary_folder=scratch)
+            mdf = MDF(path, temporary_folder=str(scratch))
         except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
             raise IngestError(f"is not a readable MDF4 file: {first_line(exc)}") from exc
         try:

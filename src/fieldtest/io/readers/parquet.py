@@ -20,8 +20,8 @@ from fieldtest.io.readers.base import (
 from fieldtest.io.runconfig import SourceSpec
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted]) -> RawSource:
-    """Read the time column and ``wanted`` columns of a Parquet file."""
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
+    """Read the time column and ``wanted`` columns of a Parquet file (pyarrow needs no ``scratch``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
