@@ -44,7 +44,8 @@ def remove_temporaries(folder: Path, *, recursive: bool = True) -> list[Path]:
     """
     removed = []
     pattern = ".*.*.tmp*"  # the names atomic_path and scratch_folder give their temporary files and folders
-    for tmp in folder.rglob(pattern) if recursive else folder.glob(pattern):
+    # listed before any is removed: a walk must not meet a folder it saw removed
+    for tmp in list(folder.rglob(pattern) if recursive else folder.glob(pattern)):
         if tmp.is_dir() and not tmp.is_symlink():
             shutil.rmtree(tmp, ignore_errors=True)
             removed.append(tmp)

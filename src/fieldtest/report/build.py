@@ -44,11 +44,11 @@ def _font_dirs() -> list[str]:
     return [str(Path(matplotlib.get_data_path()) / "fonts" / "ttf")]
 
 
-def render_pdf(doc: Document, *, workdir: Path | None = None) -> bytes:
+def render_pdf(doc: Document, *, scratch: Path | None = None) -> bytes:
     """The document as PDF: A4, a running header, page numbers, table headers repeated on each page.
 
     Typst typesets from files: the document's data, its template and its figures are written
-    to ``workdir``, an empty folder the caller removes (by default a temporary folder of the
+    to ``scratch``, an empty folder the caller removes (by default a temporary folder of the
     system's, removed here).
 
     Raises
@@ -56,20 +56,20 @@ def render_pdf(doc: Document, *, workdir: Path | None = None) -> bytes:
     RuntimeError
         When Typst cannot typeset it, with Typst's own message.
     """
-    if workdir is None:
+    if scratch is None:
         with tempfile.TemporaryDirectory(prefix="fieldtest-pdf-") as tmp:
-            return render_pdf(doc, workdir=Path(tmp))
+            return render_pdf(doc, scratch=Path(tmp))
     import typst
 
     names = {}
     for i, figure in enumerate(doc.figures()):
         name = f"figure-{i}.{figure.image.kind}"
-        (workdir / name).write_bytes(figure.image.data)
+        (scratch / name).write_bytes(figure.image.data)
         names[id(figure.image)] = name
-    (workdir / "document.json").write_text(json.dumps(doc.as_data(names), ensure_ascii=False), encoding="utf-8")
-    (workdir / "document.typ").write_bytes((TEMPLATES / "document.typ").read_bytes())
+    (scratch / "document.json").write_text(json.dumps(doc.as_data(names), ensure_ascii=False), encoding="utf-8")
+    (scratch / "document.typ").write_bytes((TEMPLATES / "document.typ").read_bytes())
     try:
-        return typst.compile(str(workdir / "document.typ"), root=str(workdir), font_paths=_font_dirs(),
+        return typst.compile(str(scratch / "document.typ"), root=str(scratch), font_paths=_font_dirs(),
                              ignore_system_fonts=True, format="pdf")
     except typst.TypstError as exc:  # pragma: no cover - a template bug, not an input problem
         raise RuntimeError(f"Typst could not typeset the PDF: {exc.message}") from exc
@@ -82,8 +82,8 @@ def _write_report(doc: Document, folder: Path, stem: str, *, pdf: bool) -> list[
         target = folder / f"{stem}.pdf"
         # typeset in the output folder: a process killed meanwhile leaves its files where the
         # next report (or the clean-up after an interrupted pool) removes them, not in /tmp
-        with scratch_folder(target) as work:
-            data = render_pdf(doc, workdir=work)
+        with scratch_folder(target) as scratch:
+            data = render_pdf(doc, scratch=scratch)
         write_bytes(target, data)
         written.append(target)
     return written
