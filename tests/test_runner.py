@@ -48,6 +48,35 @@ def _stages(result) -> dict[str, tuple[list[str], list[str]]]:
 ALL = ["ingest", "sync", "filter", "spectrum", "fit", "report"]
 
 
+def test_the_campaign_step_reads_the_last_runs_tables_from_memory_then_lets_them_go(campaign, monkeypatch):
+    from fieldtest.io.blocks import TableReader
+    from fieldtest.io.store import HELD
+    from fieldtest.runner import run as runner
+    from fieldtest.stages.params import Params, ReportParams
+
+    raw, out = campaign
+    from_disk = []
+    step, read = runner._finish_campaign, TableReader.read
+
+    def spied_read(self, columns, start=0, stop=None):
+        if HELD.get(self.path, columns) is None:
+            from_disk.append(self.path)
+        return read(self, columns, start, stop)
+
+    def spied_step(*args):  # the tables the campaign step reads from disk
+        monkeypatch.setattr(TableReader, "read", spied_read)
+        step(*args)
+
+    monkeypatch.setattr(runner, "_finish_campaign", spied_step)
+    outcomes = runner.process_campaign(raw, out, params=Params(report=ReportParams(pdf=False)))
+    assert [o.run_id for o in outcomes] == ["R1", "R2"] and all(o.ok for o in outcomes)
+    assert (out / "coefficients.json").is_file()
+    filtered = {run: out / run / "filter" / "filtered.parquet" for run in ("R1", "R2")}
+    assert filtered["R1"] in from_disk  # the first run's table is read back...
+    assert filtered["R2"] not in from_disk  # ...the last run's, which the process still held, is not
+    assert not [name for name in HELD.entries if name.startswith(str(out.resolve()))]  # then it is let go
+
+
 def test_second_run_skips_everything_and_touches_nothing(campaign):
     raw, out = campaign
     assert _stages(_run(raw, "--out", out)) == {"R1": (ALL, []), "R2": (ALL, [])}

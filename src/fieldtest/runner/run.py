@@ -184,6 +184,7 @@ def process_run(
     force_from: str | None = None,
     progress: Progress | None = None,
     threads: int = 1,
+    keep_tables: bool = False,
 ) -> RunOutcome:
     """Run ``stages`` (default: all of ``pipeline``, by default the calibration stages) for ``run_dir`` and
     write its results.json.
@@ -194,8 +195,11 @@ def process_run(
 
     A stage whose lock record still holds is skipped, unless ``force`` or it comes at or
     after ``force_from``. ``params`` has one section per stage, named after it. ``threads``:
-    how many columns a stage may work on at once (the cores the run has to itself). Never raises
-    for a problem with the run: it goes into results.json and the run's status is ``failed``.
+    how many columns a stage may work on at once (the cores the run has to itself). With
+    ``keep_tables`` the tables the stages handed each other stay in memory after the run, for a
+    campaign step that follows in this process; the caller then forgets them
+    (``HELD.forget``). Never raises for a problem with the run: it goes into results.json and
+    the run's status is ``failed``.
     """
     params = params or Params()
     names = _names(pipeline)
@@ -292,7 +296,8 @@ def process_run(
         lock.save()
         if progress:
             progress(store.run_id, stage.name, "ran")
-    HELD.forget(store.root)  # the hand-off between this run's stages is over: its memory goes back
+    if not keep_tables:
+        HELD.forget(store.root)  # the hand-off between this run's stages is over: its memory goes back
     results = results_now()
     return RunOutcome(
         run_id=store.run_id,
@@ -499,7 +504,9 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
     campaign_done = False
     if jobs <= 1 and scheduler is None:
         for run_dir in todo:
-            finish(str(run_dir), process_run(run_dir, out, progress=progress, **kwargs))
+            # the campaign step, next in this process, reads the last run's tables from memory
+            last = campaign and run_dir == todo[-1]
+            finish(str(run_dir), process_run(run_dir, out, progress=progress, keep_tables=last, **kwargs))
     else:
         lost, campaign_done = _in_pool(todo, out, jobs, scheduler, finish, kwargs,
                                        campaign_step=campaign_step if campaign else None)
@@ -515,8 +522,11 @@ def process_campaign(raw: Path, out: Path, *, campaign: bool = True, jobs: int =
                 _add_warning(out, outcomes[str(run_dir)], "re-run once in a fresh worker: a worker of the "
                                                          "process pool died while this run was queued or running")
     result = [outcomes[k] for k in order]
-    if campaign and not campaign_done:
-        _finish_campaign(*campaign_step)
+    try:
+        if campaign and not campaign_done:
+            _finish_campaign(*campaign_step)
+    finally:
+        HELD.forget(out)
     return result
 
 
