@@ -59,7 +59,7 @@ def sim_campaign(tmp_path_factory):
     """
     import json
 
-    from fieldtest.runner.run import process_campaign
+    from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.runner.simulate import simulate_to
     from fieldtest.sim.scenario import Scenario
 

@@ -223,7 +223,7 @@ def _numbers(a, b, path=""):
 
 
 def test_a_campaign_in_small_blocks_gives_the_whole_records_results(sim_campaign, tmp_path):
-    from fieldtest.runner.run import process_campaign
+    from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.stages.params import Params, PipelineParams
 
     out, _, results = sim_campaign
@@ -280,7 +280,7 @@ def test_a_grid_too_long_to_hold_goes_through_a_temporary_table_to_the_same_alig
 
 
 def test_predict_in_small_blocks_gives_the_whole_records_prediction(sim_campaign, tmp_path):
-    from fieldtest.runner.run import predict_campaign
+    from fieldtest.runner.campaign_runs import predict_campaign
 
     out, _, _ = sim_campaign
     doc = json.loads((out / "coefficients.json").read_text())

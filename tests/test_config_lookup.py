@@ -10,7 +10,7 @@ from synth import write_simple_run
 
 from fieldtest.cli.main import cli
 from fieldtest.io.vehicles import DEFAULT_DIR, ENV_VAR, resolve_vehicle, search_path
-from fieldtest.runner.run import process_campaign
+from fieldtest.runner.campaign_runs import process_campaign
 
 
 def _vehicle_copy(folder, name, C_hint):

@@ -26,7 +26,7 @@ import pytest
 from conftest import POOLS
 from synth import write_simple_run
 
-from fieldtest.runner.run import process_campaign
+from fieldtest.runner.campaign_runs import process_campaign
 
 HOOK = '''
 import os, signal

@@ -142,7 +142,7 @@ def test_init_never_overwrites_without_force(tmp_path):
 
 
 def test_drafts_of_the_sample_runs_give_the_shipped_coefficients(tmp_path):
-    from fieldtest.runner.run import process_campaign
+    from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.stages.params import Params, ReportParams
 
     params = Params(report=ReportParams(pdf=False))

@@ -184,8 +184,8 @@ def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign
     """After the filter settles, the monitor's D̂ is predict's, delayed by the causal filter's group delay."""
     from fieldtest.io.runconfig import load_run_config
     from fieldtest.io.store import read_table
+    from fieldtest.runner.campaign_runs import load_coefficients, predict_campaign
     from fieldtest.runner.monitor import MonitorSettings, ReplayFeed, Session, estimator_for
-    from fieldtest.runner.run import load_coefficients, predict_campaign
 
     out = sim_campaign[0]
     run = out.parent / "raw" / "PULSE"

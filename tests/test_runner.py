@@ -51,7 +51,7 @@ ALL = ["ingest", "sync", "filter", "spectrum", "fit", "report"]
 def test_the_campaign_step_reads_the_last_runs_tables_from_memory_then_lets_them_go(campaign, monkeypatch):
     from fieldtest.io.blocks import TableReader
     from fieldtest.io.store import HELD
-    from fieldtest.runner import run as runner
+    from fieldtest.runner import campaign_runs as runner
     from fieldtest.stages.params import Params, ReportParams
 
     raw, out = campaign
@@ -274,7 +274,7 @@ def test_the_campaign_step_waits_in_a_worker_for_the_last_run(tmp_path):
 
 
 def test_a_pool_starts_the_runs_with_the_most_raw_data_first(tmp_path):
-    from fieldtest.runner.run import _longest_first
+    from fieldtest.runner.campaign_runs import _longest_first
 
     sizes = {"R1": 10, "R2": 3000, "R3": 10, "R4": 200}
     for name, size in sizes.items():

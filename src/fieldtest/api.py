@@ -74,8 +74,8 @@ def process(raw: StrPath, out: StrPath, *, config: StrPath | None = None, vehicl
     ConfigError
         No run folder under ``raw``, an output folder inside it, or an invalid parameter.
     """
+    from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.runner.params import campaign_config_for, load_params
-    from fieldtest.runner.run import process_campaign
 
     raw, out = Path(raw), Path(out)
     for section, values in params.items():

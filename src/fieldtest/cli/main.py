@@ -99,9 +99,9 @@ def _run_stages(raw: Path, out: Path, stages: tuple[str, ...] | None, *, as_json
                 config: Path | None = None, overrides: tuple[str, ...] = (), vehicles_dirs: tuple[Path, ...] = (),
                 wait: bool = False) -> None:
     from fieldtest.cli.progress import Reporter
+    from fieldtest.runner.campaign_runs import campaign_runs, check_out_dir, process_campaign
     from fieldtest.runner.outlock import out_lock
     from fieldtest.runner.registry import STAGE_NAMES
-    from fieldtest.runner.run import campaign_runs, check_out_dir, process_campaign
 
     with usage_errors():
         check_out_dir(raw, out)  # before anything is written, even the log
@@ -217,7 +217,8 @@ def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...]
     """
     import json
 
-    from fieldtest.runner.run import campaign_runs, plan_run
+    from fieldtest.runner.campaign_runs import campaign_runs
+    from fieldtest.runner.run import plan_run
 
     with usage_errors():
         params = _params(config, overrides, raw)

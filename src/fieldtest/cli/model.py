@@ -88,8 +88,8 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
     Example:
       fieldtest predict data/service --coefficients reports/sample/coefficients.json --out reports/service
     """
+    from fieldtest.runner.campaign_runs import check_out_dir, load_coefficients, predict_campaign
     from fieldtest.runner.outlock import out_lock
-    from fieldtest.runner.run import check_out_dir, load_coefficients, predict_campaign
     from fieldtest.stages.predict import disagreement
 
     with usage_errors():

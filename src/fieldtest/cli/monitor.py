@@ -87,8 +87,8 @@ def monitor(source: str | None, coefficients_file: Path, run_toml: Path | None, 
     from fieldtest.core.monitor import Alarm
     from fieldtest.errors import ConfigError
     from fieldtest.io.follow import FileFollower, FolderFollower, LineParser, LogFeed, StdinFollower
+    from fieldtest.runner.campaign_runs import load_coefficients
     from fieldtest.runner.monitor import MonitorSettings, ReplayFeed, Session, estimator_for
-    from fieldtest.runner.run import load_coefficients
     from fieldtest.stages.predict import disagreement
 
     with usage_errors():

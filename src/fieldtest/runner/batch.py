@@ -27,10 +27,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from fieldtest.errors import BusyError, ConfigError, FieldtestError
 from fieldtest.io.runconfig import _format_error, read_toml
 from fieldtest.io.store import write_json
+from fieldtest.runner.campaign_runs import check_out_dir, process_campaign
 from fieldtest.runner.log import CampaignLog, outcome_line
 from fieldtest.runner.outlock import out_lock
 from fieldtest.runner.params import campaign_config_for, load_params
-from fieldtest.runner.run import RunOutcome, check_out_dir, process_campaign
+from fieldtest.runner.run import RunOutcome
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_BUSY = 0, 1, 2, 75
 
