@@ -99,3 +99,18 @@ def test_a_pool_worker_ends_without_the_teardown_once_the_pool_is_shut_down(tmp_
     executor.submit(leave_marks, str(log)).result(timeout=120)
     close()  # waits for the worker to exit
     assert log.read_text().splitlines() == ["atexit", *teardown]
+
+
+def test_quiet_leaves_a_commands_exit_alone_and_frees_what_an_interrupted_read_left(monkeypatch):
+    import gc
+
+    from fieldtest.io.quiet import quiet
+
+    collections = []
+    monkeypatch.setattr(gc, "collect", lambda *args: collections.append(args) or 0)
+    with pytest.raises(SystemExit), quiet("asammdf"):
+        sys.exit(1)  # how a command ends, inside the CLI's quiet()
+    assert collections == []
+    with pytest.raises(KeyboardInterrupt), quiet("asammdf"):
+        raise KeyboardInterrupt  # Ctrl-C inside a library's read: its half-built objects are freed at once
+    assert len(collections) == 1

@@ -43,6 +43,11 @@ def quiet(*loggers: str) -> Iterator[None]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             yield
+    except SystemExit:
+        # a command's own exit (sys.exit after its runs): no library object is half-built, and
+        # freeing the frames of a process that ends costs a full collection (0.1 s with the
+        # libraries loaded)
+        raise
     except BaseException as exc:
         # a half-built library object lives on in the traceback's frames, and its finalizer would run
         # (and complain) after this block; free it here, keeping the traceback's lines for --verbose
