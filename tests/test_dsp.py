@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fieldtest.core.clean import hampel, resample, segments, uniform_grid
+from fieldtest.core.clean import bridge, hampel, resample, segments, uniform_grid
 from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass, lowpass_valid, welch_psd
 from fieldtest.errors import SignalError
 
@@ -247,3 +247,20 @@ def test_detrend_is_scipys_linear_detrend(shape):
 
     x = np.random.default_rng(3).standard_normal(shape) * 100 + np.linspace(0, 50, shape[-1]) + 7
     np.testing.assert_allclose(detrend(x), signal.detrend(x, type="linear"), rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bridge_is_the_line_through_every_valid_sample_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal(5000).cumsum()
+    valid = rng.random(5000) > 0.02 * (seed + 1)  # scattered invalid samples
+    valid[rng.integers(0, 4000):][:300] = False  # a long gap
+    valid[: seed * 10] = False  # invalid at the start (held at the first valid value) ...
+    valid[valid.size - seed * 7:] = False  # ... and at the end
+    x[~valid] = np.where(rng.random(int((~valid).sum())) < 0.5, np.nan, 1e6)  # a gap's own values are never used
+    before = x.copy()
+    idx = np.arange(x.size)
+    expected = np.interp(idx, idx[valid], x[valid])  # the definition: a line across each gap
+    got = bridge(x, valid)
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(x, before)  # a new array; the input is left alone

@@ -135,5 +135,8 @@ def bridge(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
     valid = np.asarray(valid, dtype=bool)
     if valid.sum() < 2:
         raise SignalError(f"only {int(valid.sum())} valid sample(s); at least 2 are needed")
-    idx = np.arange(valid.size)
-    return np.interp(idx, idx[valid], np.asarray(x, dtype=float)[valid])
+    x = np.asarray(x, dtype=float)
+    out = x.copy()
+    gaps = np.flatnonzero(~valid)  # only these are computed: a valid sample is its own value
+    out[gaps] = np.interp(gaps, np.flatnonzero(valid), x[valid])
+    return out
