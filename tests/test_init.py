@@ -116,6 +116,28 @@ def test_tdms_with_a_slow_group(tmp_path):
     _check_posture(tables)
 
 
+def test_an_unreadable_unfinalized_mdf4_is_named_and_leaves_no_copy_behind(tmp_path, monkeypatch):
+    import tempfile
+
+    from synth import write_simple_run
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # the temporary folder of the process
+    run = write_simple_run(tmp_path / "M", "mdf4", duration_s=10.0)
+    raw = (run / "posture.mf4").read_bytes()
+    broken = bytearray(raw[:64] + bytes(range(256)) * 2)  # broken after its first block...
+    broken[60:62] = (1).to_bytes(2, "little")  # ...and unfinalized: asammdf reads a finalized copy
+    (run / "posture.mf4").write_bytes(bytes(broken))
+    (run / "run.toml").unlink()
+    result = CliRunner().invoke(cli, ["init", str(run)])
+    assert result.exit_code == 1
+    assert list(scratch.iterdir()) == []  # before: asammdf's copy of the file stayed there
+    assert "holds no file with a posture log" in result.output
+    assert "skipped posture.mf4: is not a readable MDF4 file" in result.output  # before: not said why
+    assert (run / "posture.mf4").read_bytes() == bytes(broken)
+
+
 def test_unmappable_columns_are_named_as_work_left(tmp_path):
     run = tmp_path / "R"
     run.mkdir()

@@ -51,7 +51,8 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
             d.channels = [g for g in d.channels if g.signal in allowed]
             sources[role] = d
     if "posture" not in sources:
-        raise IngestError("holds no file with a posture log (roll and lateral) that fieldtest can map",
+        why = f" (skipped {'; '.join(skipped)})" if skipped else ""  # a file that could not be read says why
+        raise IngestError(f"holds no file with a posture log (roll and lateral) that fieldtest can map{why}",
                           file=str(run_dir), hint="Name the columns in run.toml by hand (docs/run-toml.md).")
     todo = []
     lines = ["# run.toml drafted by `fieldtest init` from the files in this folder.",

@@ -217,23 +217,21 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
 
 def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
     """Sniff an MDF4 file: channel names, the units it declares, and names in several groups."""
-    from asammdf import MDF
+    import tempfile
 
-    from fieldtest.io.quiet import quiet
+    from fieldtest.io.readers import mdf4
 
     out = SourceDraft(file=path.relative_to(run_dir).as_posix(), format="mdf4")
-    with quiet("asammdf"):
-        mdf = MDF(path)
-        try:
-            units, groups = {}, {}
-            for g, group in enumerate(mdf.groups):
-                label = getattr(group.channel_group, "acq_name", "") or str(g)
-                for ch in group.channels:
-                    if ch.name and ch.channel_type != 2:  # 2: the master (time) channel
-                        units.setdefault(ch.name, ch.unit or "")
-                        groups.setdefault(ch.name, []).append(label)
-        finally:
-            mdf.close()
+    # an unfinalized file is read from a finalized copy: it goes to a folder removed even when the read fails
+    with tempfile.TemporaryDirectory(prefix="fieldtest-read-", ignore_cleanup_errors=True) as scratch, \
+            mdf4.opened(path, Path(scratch)) as mdf:
+        units, groups = {}, {}
+        for g, group in enumerate(mdf.groups):
+            label = getattr(group.channel_group, "acq_name", "") or str(g)
+            for ch in group.channels:
+                if ch.name and ch.channel_type != 2:  # 2: the master (time) channel
+                    units.setdefault(ch.name, ch.unit or "")
+                    groups.setdefault(ch.name, []).append(label)
     _map_names(out, list(units), units)
     for guess in out.channels:
         if len(groups[guess.column]) > 1:

@@ -11,6 +11,8 @@ once the file is read, so a copy is never left behind (asammdf keeps it when the
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -21,39 +23,54 @@ from fieldtest.io.readers.base import RawSource, Wanted, first_line, missing_col
 from fieldtest.io.runconfig import SourceSpec
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
-    """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
+@contextlib.contextmanager
+def opened(path: Path, scratch: Path) -> Iterator:
+    """The MDF4 file at ``path``, open (an unfinalized file's finalized copy made in ``scratch``), closed after.
+
+    asammdf's log lines and warnings are kept off stderr meanwhile. ``scratch`` must outlive
+    this block: on an error, the block frees the half-made MDF, and with it its open file there.
+
+    Raises
+    ------
+    IngestError
+        The file is no MDF4 file asammdf can read.
+    """
     from asammdf import MDF
 
-    # scratch outlives quiet(), which frees a half-made MDF, and with it its open temporary file, on an error
     with quiet("asammdf"):
         try:
             mdf = MDF(path, temporary_folder=str(scratch))
         except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
             raise IngestError(f"is not a readable MDF4 file: {first_line(exc)}") from exc
         try:
-            columns, units, dtypes, resampled = {}, {}, {}, {}
-            time = None
-            for item in wanted:
-                group, index = _locate(mdf, item, default_group=spec.group)
-                signal = mdf.get(item.column, group=group, index=index)
-                t = np.asarray(signal.timestamps, dtype=np.float64)
-                values = np.asarray(signal.samples)
-                if values.dtype.kind not in "iuf":
-                    raise IngestError(f"holds {values.dtype} values, not numbers", column=item.column)
-                values = values.astype(np.float64)
-                if time is None:
-                    time = t
-                elif t.shape != time.shape or not np.array_equal(t, time):
-                    resampled[item.column] = {"group": _group_label(mdf, group), "rate_hz": rate_of(t),
-                                              "samples": int(values.size)}
-                    values = onto(time, t, values)
-                columns[item.column] = values
-                units[item.column] = str(signal.unit or "")
-                dtypes[item.column] = str(signal.samples.dtype)
-            start = mdf.header.start_time
+            yield mdf
         finally:
             mdf.close()
+
+
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
+    """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
+    with opened(path, scratch) as mdf:
+        columns, units, dtypes, resampled = {}, {}, {}, {}
+        time = None
+        for item in wanted:
+            group, index = _locate(mdf, item, default_group=spec.group)
+            signal = mdf.get(item.column, group=group, index=index)
+            t = np.asarray(signal.timestamps, dtype=np.float64)
+            values = np.asarray(signal.samples)
+            if values.dtype.kind not in "iuf":
+                raise IngestError(f"holds {values.dtype} values, not numbers", column=item.column)
+            values = values.astype(np.float64)
+            if time is None:
+                time = t
+            elif t.shape != time.shape or not np.array_equal(t, time):
+                resampled[item.column] = {"group": _group_label(mdf, group), "rate_hz": rate_of(t),
+                                          "samples": int(values.size)}
+                values = onto(time, t, values)
+            columns[item.column] = values
+            units[item.column] = str(signal.unit or "")
+            dtypes[item.column] = str(signal.samples.dtype)
+        start = mdf.header.start_time
     return RawSource(time=time, columns=columns, start=start, units=units, dtypes=dtypes, resampled=resampled)
 
 
