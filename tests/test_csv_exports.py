@@ -64,6 +64,25 @@ def test_catman_style_units_row_gives_the_units(tmp_path):
     assert meta["declared_units"] == {"roll": "°", "lateral": "mm"}
 
 
+@pytest.mark.parametrize("meta_lines", [2, 1023, 1300])  # the first rows inside, across, beyond the 64 KB head
+def test_the_layout_is_read_wherever_the_first_rows_lie(tmp_path, meta_lines):
+    run = tmp_path / "R"
+    run.mkdir()
+    meta = [f"# Kanal {i:05d} " + "x" * 49 for i in range(meta_lines)]  # 64 bytes a line with its newline
+    head = ["Zeit  \tRollwinkel\tQuerversatz", "s\t°\tmm"]
+    (run / "posture.txt").write_text("\n".join(meta + head + _rows("\t")) + "\n", encoding="utf-8")
+    if meta_lines == 1023:  # the header and the units row end in the head, the first data row does not
+        text = (run / "posture.txt").read_bytes()
+        units_end = text.index(b"\n", text.index(b"\n", text.index(b"Zeit")) + 1)
+        assert units_end < 65536 < text.index(b"\n", units_end + 1)
+    sources = _posture("posture.txt", time="Zeit", delimiter="\t", skip_rows=meta_lines, units_row=True,
+                       channels={"roll": {"column": "Rollwinkel"}, "lateral": {"column": "Querversatz"}})
+    outcome, tables = ingest(write_run(run, sources), tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    meta_out = _check(tables)
+    assert meta_out["logged_units"] == {"roll": "°", "lateral": "mm"}
+
+
 def test_units_row_that_disagrees_with_run_toml_fails_naming_both(tmp_path):
     run = tmp_path / "R"
     run.mkdir()

@@ -97,7 +97,7 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
 
     check_file(path, source=None)
     with path.open("rb") as fh:
-        head = fh.read(65536)
+        head = fh.read(_HEAD_BYTES)
     encoding = _encoding(spec, head)
     try:
         text = head.decode(encoding, errors="replace")
@@ -110,7 +110,7 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
     source = _transcoded(path, encoding)
     options = {**_options(spec), "encoding": "utf8-lossy"}
     try:
-        head_rows = pl.read_csv(source, n_rows=1 + spec.units_row, infer_schema=False, **options)
+        head_rows = _head_rows(head, source, spec, options)
     except pl.exceptions.NoDataError as exc:
         raise IngestError("has no header line (the file is empty after skip_rows and comments)",
                           hint=_header_elsewhere(spec.time, lines, spec) or "Check 'skip_rows'.") from exc
@@ -136,6 +136,32 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
     layout.time_kind = _time_kind(layout.first_time, spec)
     _, layout.start = _time_expr(spec, layout)
     return layout
+
+
+#: Bytes of a CSV file's head read for its layout: metadata lines, header, units row, first rows.
+_HEAD_BYTES = 65536
+
+
+def _head_rows(head: bytes, source: Path | io.BytesIO, spec: SourceSpec, options: dict):
+    """The header, the units row (if any) and the first data row, parsed from the file's head when it holds them.
+
+    polars reads the whole file to decode ``utf8-lossy`` even for two rows (20 ms for an
+    hour's wheelset log against 1 ms from its head); the head is cut after its last whole
+    line. When the head does not hold the rows, or does not parse, the file is read as before
+    (and its error is the one reported).
+    """
+    import polars as pl
+
+    rows = 1 + spec.units_row
+    if isinstance(source, Path):
+        cut = head if len(head) < _HEAD_BYTES else head[: head.rfind(b"\n") + 1]  # a short file is all head
+        try:
+            got = pl.read_csv(io.BytesIO(cut), n_rows=rows, infer_schema=False, **options)
+            if got.height == rows:
+                return got
+        except pl.exceptions.PolarsError:
+            pass
+    return pl.read_csv(source, n_rows=rows, infer_schema=False, **options)
 
 
 def _check_header(layout: CsvLayout, spec: SourceSpec) -> None:
