@@ -56,3 +56,14 @@ def test_docs_results_md_describes_every_field():
     missing = [f"{m.__name__}.{f.alias or n}" for m in models for n, f in m.model_fields.items()
                if f"| `{f.alias or n}` |" not in text]
     assert not missing, missing
+
+
+def test_results_name_the_installed_library_versions_each_in_a_dict_of_its_own():
+    from importlib import metadata
+
+    from fieldtest.io.results import build_results
+
+    first = build_results("R", errors=[], summaries={})["provenance"]["libraries"]
+    assert first["numpy"] == metadata.version("numpy") and first["pyarrow"] == metadata.version("pyarrow")
+    first["numpy"] = "changed"  # the versions are looked up once per process: no caller's edit reaches the next
+    assert build_results("R", errors=[], summaries={})["provenance"]["libraries"]["numpy"] == metadata.version("numpy")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from importlib import metadata
 from typing import Any
 
@@ -19,7 +20,14 @@ _LIBRARIES = ("numpy", "scipy", "polars", "pyarrow", "statsmodels", "pint", "pyd
 
 
 def library_versions() -> dict[str, str]:
-    """Versions of the libraries whose numbers end up in the results."""
+    """Versions of the libraries whose numbers end up in the results (the caller's own dict)."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:
+    # looked up once per process: each lookup reads a package's metadata from disk (13 ms for the
+    # nine, twice per run)
     out = {}
     for name in _LIBRARIES:
         try:
