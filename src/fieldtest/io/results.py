@@ -26,7 +26,7 @@ def library_versions() -> dict[str, str]:
 
 @functools.lru_cache(maxsize=1)
 def _versions() -> dict[str, str]:
-    # looked up once per process: each lookup reads a package's metadata from disk (13 ms for the
+    # looked up once per process: each lookup reads a package's metadata from disk (8.5 ms for the
     # nine, twice per run)
     out = {}
     for name in _LIBRARIES:
