@@ -42,18 +42,27 @@ def remove_temporaries(folder: Path, *, recursive: bool = True) -> list[Path]:
     Only for a folder no live process is writing into (its writers were stopped, and the
     output lock is held).
     """
-    removed = []
     pattern = ".*.*.tmp*"  # the names atomic_path and scratch_folder give their temporary files and folders
     # listed before any is removed: a walk must not meet a folder it saw removed
-    for tmp in list(folder.rglob(pattern) if recursive else folder.glob(pattern)):
-        if tmp.is_dir() and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-            removed.append(tmp)
-        elif tmp.is_file():
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-                removed.append(tmp)
-    return removed
+    return [tmp for tmp in list(folder.rglob(pattern) if recursive else folder.glob(pattern)) if _remove(tmp)]
+
+
+def _remove(tmp: Path) -> bool:
+    """Remove a temporary file, or a temporary folder with what it holds; whether there was one."""
+    if tmp.is_dir() and not tmp.is_symlink():
+        shutil.rmtree(tmp, ignore_errors=True)
+        return True
+    try:
+        tmp.unlink()
+    except (FileNotFoundError, IsADirectoryError):
+        return False
+    return True
+
+
+def _remove_stale(path: Path, suffix: str) -> None:
+    """Remove what a killed write of ``path`` left beside it: ``.<name>.*.tmp<suffix>``."""
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp{glob.escape(suffix)}"):
+        _remove(stale)
 
 
 @contextlib.contextmanager
@@ -67,9 +76,7 @@ def scratch_folder(path: Path) -> Iterator[Path]:
     :func:`remove_temporaries`.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        if stale.is_dir() and not stale.is_symlink():
-            shutil.rmtree(stale, ignore_errors=True)
+    _remove_stale(path, "")
     with tempfile.TemporaryDirectory(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent,
                                      ignore_cleanup_errors=True) as tmp:
         yield Path(tmp)
@@ -84,9 +91,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     # a write that was killed left its temporary file behind: this write replaces it
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp{glob.escape(path.suffix)}"):
-        with contextlib.suppress(FileNotFoundError):
-            stale.unlink()
+    _remove_stale(path, path.suffix)
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     tmp = Path(name)
