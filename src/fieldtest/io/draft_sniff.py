@@ -217,14 +217,10 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
 
 def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
     """Sniff an MDF4 file: channel names, the units it declares, and names in several groups."""
-    import tempfile
-
     from fieldtest.io.readers import mdf4
 
     out = SourceDraft(file=path.relative_to(run_dir).as_posix(), format="mdf4")
-    # an unfinalized file is read from a finalized copy: it goes to a folder removed even when the read fails
-    with tempfile.TemporaryDirectory(prefix="fieldtest-read-", ignore_cleanup_errors=True) as scratch, \
-            mdf4.opened(path, Path(scratch)) as mdf:
+    with mdf4.opened(path) as mdf:  # an unfinalized file's copy goes to a folder removed even when the read fails
         units, groups = {}, {}
         for g, group in enumerate(mdf.groups):
             label = getattr(group.channel_group, "acq_name", "") or str(g)

@@ -9,7 +9,6 @@ column, the value and the run.toml key that would fix it.
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 from fieldtest.errors import IngestError
@@ -28,7 +27,7 @@ def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: s
     """Read the ``wanted`` columns of a binary source (parquet, tdms, mdf4) at ``path``.
 
     ``scratch``: an empty folder for the reader's own files, which the caller removes (by
-    default a temporary folder of the system's, removed here).
+    default the reader that needs one makes a temporary folder of the system's).
 
     Raises
     ------
@@ -40,9 +39,6 @@ def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: s
     if spec.format not in READERS:
         raise ValueError(f"read_source reads {sorted(READERS)}; {spec.format} is streamed (fieldtest.io.readers.csv)")
     check_file(path, source=source)
-    if scratch is None:
-        with tempfile.TemporaryDirectory(prefix="fieldtest-read-", ignore_cleanup_errors=True) as tmp:
-            return read_source(path, spec, wanted, source=source, scratch=Path(tmp))
     where = {"file": str(path), "source": source}
     try:
         raw = READERS[spec.format](path, spec, wanted, scratch)

@@ -57,10 +57,11 @@ class Reader(Protocol):
     """Read the ``wanted`` columns of ``path``; the first one sets the time base when ``spec.time`` is unset.
 
     ``scratch`` is an empty folder for any file the reader's library must make on the way
-    (asammdf's finalized copy of an unfinalized MDF4); the caller removes it.
+    (asammdf's finalized copy of an unfinalized MDF4), which the caller removes; ``None``: a
+    reader that needs one makes a temporary folder of its own.
     """
 
-    def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource: ...
+    def __call__(self, path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | None) -> RawSource: ...
 
 
 T = TypeVar("T")

@@ -12,6 +12,7 @@ once the file is read, so a copy is never left behind (asammdf keeps it when the
 from __future__ import annotations
 
 import contextlib
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,11 +25,11 @@ from fieldtest.io.runconfig import SourceSpec
 
 
 @contextlib.contextmanager
-def opened(path: Path, scratch: Path) -> Iterator:
+def opened(path: Path, scratch: Path | None = None) -> Iterator:
     """The MDF4 file at ``path``, open (an unfinalized file's finalized copy made in ``scratch``), closed after.
 
-    asammdf's log lines and warnings are kept off stderr meanwhile. ``scratch`` must outlive
-    this block: on an error, the block frees the half-made MDF, and with it its open file there.
+    asammdf's log lines and warnings are kept off stderr meanwhile. Without ``scratch``, the copy
+    goes to a temporary folder of the system's, removed after the block even when the read fails.
 
     Raises
     ------
@@ -37,9 +38,11 @@ def opened(path: Path, scratch: Path) -> Iterator:
     """
     from asammdf import MDF
 
-    with quiet("asammdf"):
+    # the folder outlives quiet(), which frees a half-made MDF, and with it its open file there, on an error
+    with (tempfile.TemporaryDirectory(prefix="fieldtest-mdf4-", ignore_cleanup_errors=True) if scratch is None
+          else contextlib.nullcontext(scratch)) as folder, quiet("asammdf"):
         try:
-            mdf = MDF(path, temporary_folder=str(scratch))
+            mdf = MDF(path, temporary_folder=str(folder))
         except Exception as exc:  # asammdf raises bare Exception subclasses on corruption
             raise IngestError(f"is not a readable MDF4 file: {first_line(exc)}") from exc
         try:
@@ -48,7 +51,7 @@ def opened(path: Path, scratch: Path) -> Iterator:
             mdf.close()
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | None) -> RawSource:
     """Read ``wanted`` channels of an MDF4 file onto the time base of the first."""
     with opened(path, scratch) as mdf:
         columns, units, dtypes, resampled = {}, {}, {}, {}

@@ -20,7 +20,7 @@ from fieldtest.io.readers.base import (
 from fieldtest.io.runconfig import SourceSpec
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | None) -> RawSource:
     """Read the time column and ``wanted`` columns of a Parquet file (pyarrow needs no ``scratch``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -31,7 +31,7 @@ from fieldtest.io.suggest import did_you_mean
 _LABVIEW_EPOCH = np.datetime64("1904-01-01T00:00:00", "us")
 
 
-def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path) -> RawSource:
+def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | None) -> RawSource:
     """Read ``wanted`` channels of a TDMS file onto one time base (npTDMS needs no ``scratch``)."""
     from nptdms import TdmsFile
 
