@@ -172,14 +172,18 @@ def _blocks_of(rows: int, n: int):
 
 
 def test_a_table_in_blocks_goes_to_the_disk_while_it_is_written_and_is_fsynced_whole_at_close(tmp_path, monkeypatch):
-    """The blocks written so far are fsynced on the fsync thread as the next ones are computed, so
-    the fsync that closes the table waits for its last blocks only; that one still comes, on the
-    writing thread, of the complete file, before it takes the table's name."""
+    """A table too long to hand on in memory goes to its file block by block: the blocks written so
+    far are fsynced on the fsync thread as the next ones are computed, so the fsync that closes the
+    table waits for its last blocks only; that one still comes, on the writing thread, of the
+    complete file, before it takes the table's name."""
     import os
     import threading
     import time
 
+    from fieldtest.io import store
     from fieldtest.io.blocks import TableWriter
+
+    monkeypatch.setattr(store.HELD, "budget_bytes", 100_000)  # a day's log, at this test's scale
 
     fsyncs, real = [], os.fsync
 
@@ -204,8 +208,10 @@ def test_a_disk_error_of_a_block_written_behind_fails_the_table_and_leaves_no_fi
     import os
     import threading
 
+    from fieldtest.io import store
     from fieldtest.io.blocks import TableWriter
 
+    monkeypatch.setattr(store.HELD, "budget_bytes", 100_000)  # written block by block
     real = os.fsync
 
     def fsync(fd):

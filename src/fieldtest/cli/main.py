@@ -19,7 +19,7 @@ from fieldtest.cli.common import (
     verbose_option,
     wait_option,
 )
-from fieldtest.io import digest
+from fieldtest.io import behind, digest
 
 
 class Terminated(BaseException):
@@ -71,8 +71,10 @@ class FieldtestGroup(click.Group):
         finally:
             signal.signal(signal.SIGTERM, previous)
             # the digests still under way are of no use once the command is done, and Python
-            # would wait for them at exit (a day's raw log: tens of seconds after a Ctrl-C)
+            # would wait for them at exit (a day's raw log: tens of seconds after a Ctrl-C); nor
+            # are the tables an interrupted run had yet to write
             digest.abandon()
+            behind.abandon()
         sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import json
+import itertools
 import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -23,21 +23,20 @@ from typing import Any
 import numpy as np
 
 from fieldtest.errors import StageError
+from fieldtest.io import behind
 from fieldtest.io.arrow import arrow_table, column_array
 from fieldtest.io.store import (
     HELD,
     META_KEY,
+    ROW_GROUP,
     as_read,
     atomic_file,
     dumps_json,
+    parquet_writer,
     read_table_meta,
-    write_table,
+    write_arrays,
 )
 from fieldtest.io.worker_thread import WorkerThread
-
-#: Rows per Parquet row group of a table written in blocks: about 8 minutes at 260 Hz, so a
-#: block read touches little more than it needs.
-ROW_GROUP = 2**17
 
 #: The thread for the fsyncs of tables still being written (it waits on the disk, not the CPU).
 _DISK = WorkerThread("fieldtest-fsync")
@@ -47,16 +46,27 @@ class TableReader:
     """Row ranges of one Parquet artefact (from memory when this process holds it whole)."""
 
     def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file = None
+        held = HELD.get(path, None)
+        if held is not None:  # its file may still be being written behind the stage that wrote it
+            arrays, self.meta = held
+            self.columns = list(arrays)
+            self.n_rows = len(next(iter(arrays.values()))) if arrays else 0
+            return
+        self._open()
+        self.meta = read_table_meta(path)
+        self.n_rows = self._file.metadata.num_rows
+        self.columns = self._file.schema_arrow.names
+
+    def _open(self) -> None:
         import pyarrow.parquet as pq
 
-        if not path.is_file():
-            raise StageError("artefact is missing; run the stage that writes it first", file=str(path))
-        self.path = path
-        self.meta = read_table_meta(path)
-        self._file = pq.ParquetFile(path, pre_buffer=False)
+        behind.wait(self.path)
+        if not self.path.is_file():
+            raise StageError("artefact is missing; run the stage that writes it first", file=str(self.path))
+        self._file = pq.ParquetFile(self.path, pre_buffer=False)
         md = self._file.metadata
-        self.n_rows = md.num_rows
-        self.columns = self._file.schema_arrow.names
         sizes = [md.row_group(i).num_rows for i in range(md.num_row_groups)]
         self._starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
@@ -71,6 +81,8 @@ class TableReader:
             return {c: np.array(a[start:stop]) for c, a in held[0].items()}
         if stop <= start:
             return {c: np.empty(0) for c in columns}
+        if self._file is None:  # held when this reader was made, and let go since
+            self._open()
         first = int(np.searchsorted(self._starts, start, side="right") - 1)
         last = int(np.searchsorted(self._starts, stop, side="left"))
         import pyarrow as pa
@@ -84,8 +96,9 @@ class TableReader:
     def rows_between(self, t0: float, t1: float, *, column: str = "time_s") -> tuple[int, int]:
         """``[i, j)``: the rows whose ``column`` (increasing) lies in ``[t0, t1]``, read one row group at a time."""
         i = None
-        for k in range(len(self._starts) - 1):
-            a, b = int(self._starts[k]), int(self._starts[k + 1])
+        # a table held in memory is looked at in blocks of ROW_GROUP rows
+        starts = self._starts.tolist() if self._file is not None else [*range(0, self.n_rows, ROW_GROUP), self.n_rows]
+        for a, b in itertools.pairwise(starts):
             t = self.read([column], a, b)[column]
             if t.size == 0 or t[-1] < t0:
                 continue
@@ -104,10 +117,12 @@ class TableReader:
 class TableWriter:
     """Blocks of equal-length columns appended to a Parquet artefact with ``meta`` in its metadata.
 
-    Use as a context manager; :meth:`write` takes one block. A table that ends as a single
-    block is written with :func:`write_table` (and so handed on in memory); one of many
-    blocks is handed on when all of them fit the hand-off's budget. Metadata may be
-    completed after the blocks (``writer.meta.update(...)``): it is written when the table closes.
+    Use as a context manager; :meth:`write` takes one block. While the blocks together fit the
+    hand-off's budget they are kept (copies, read-only) and the table is written when it closes,
+    with :func:`~fieldtest.io.store.write_arrays`: handed on in memory, and behind the stage
+    inside the runner. A longer table is written to its file block by block from the block that
+    passes the budget on, and later stages read it back in blocks. Metadata may be completed
+    after the blocks (``writer.meta.update(...)``): it is written when the table closes.
     A temporary table, which no lock record lists, is written with ``hashed=False``: no digest.
     """
 
@@ -115,12 +130,11 @@ class TableWriter:
         self.path = path
         self.hashed = hashed
         self.meta = dict(meta)
-        self._first: dict[str, np.ndarray] | None = None
+        self.n_rows = 0
+        self._blocks: list[dict[str, np.ndarray]] | None = []  # copies of the blocks, while they fit HELD's budget
+        self._bytes = 0
         self._writer = None
         self._stack = contextlib.ExitStack()
-        self.n_rows = 0
-        self._held: list[dict[str, np.ndarray]] | None = []  # copies of the blocks, while they fit HELD's budget
-        self._held_bytes = 0
         self._fh = None
         self._flushing: cf.Future | None = None
 
@@ -130,32 +144,26 @@ class TableWriter:
     def write(self, columns: Mapping[str, np.ndarray]) -> None:
         cols = {k: np.asarray(v) for k, v in columns.items()}
         self.n_rows += len(next(iter(cols.values()))) if cols else 0
-        if self._first is None and self._writer is None:
-            self._first = cols  # held back: it may be the only block
+        table = arrow_table(cols)
+        if self._blocks is None:
+            self._append(table)
             return
-        if self._writer is None:
-            self._open(self._first)
-            self._first = None
-        self._append(cols)
+        self._blocks.append(as_read(table))
+        self._bytes += sum(a.nbytes for a in cols.values())
+        if self._bytes > HELD.budget_bytes:  # too long to hand on: to the file from here on
+            blocks, self._blocks = self._blocks, None
+            self._open(table.schema)
+            while blocks:
+                self._append(arrow_table(blocks.pop(0)))
 
-    def _open(self, first: dict[str, np.ndarray]) -> None:
-        import pyarrow.parquet as pq
-
+    def _open(self, schema) -> None:
         self._fh = self._stack.enter_context(atomic_file(self.path, hashed=self.hashed))
         # the fieldtest metadata goes into the footer at close, once the stage has completed it
-        self._writer = pq.ParquetWriter(self._fh, arrow_table(first).schema, compression="lz4", use_dictionary=False)
-        self._append(first)
+        self._writer = parquet_writer(self._fh, schema)
 
-    def _append(self, cols: dict[str, np.ndarray]) -> None:
-        table = arrow_table(cols)
+    def _append(self, table) -> None:
         self._writer.write_table(table, row_group_size=ROW_GROUP)
         self._write_behind()
-        if self._held is not None:
-            self._held_bytes += sum(a.nbytes for a in cols.values())
-            if self._held_bytes <= HELD.budget_bytes:
-                self._held.append(as_read(table))
-            else:
-                self._held = None  # too large to hand on: later stages read it back in blocks
 
     def _write_behind(self) -> None:
         """Start putting the blocks written so far on the disk, on the fsync thread, while the stage goes on.
@@ -179,27 +187,30 @@ class TableWriter:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None:
+            self._blocks = None
             with contextlib.suppress(OSError):
                 self._settled()
             if self._writer is not None:
                 self._writer.close()
             self._stack.__exit__(exc_type, exc, tb)  # atomic_file sees the error: it removes the temporary file
             return
+        if self._blocks is not None:
+            self._write_held(self._blocks)
+            return
         with self._stack:
-            if self._writer is None:
-                write_table(self.path, self._first or {}, self.meta, hashed=self.hashed)
-                return
-            meta_json = dumps_json(self.meta)
-            self._writer.add_key_value_metadata({META_KEY.decode(): meta_json})
+            self._writer.add_key_value_metadata({META_KEY.decode(): dumps_json(self.meta)})
             self._writer.close()
             self._settled()  # before atomic_file's own fsync, and before it closes the file
-        if self._held:
-            blocks, self._held = self._held, None
-            arrays = {}
-            for name in list(blocks[0]):
-                arrays[name] = np.concatenate([b.pop(name) for b in blocks])
-                arrays[name].flags.writeable = False
-            HELD.put(self.path, arrays, json.loads(meta_json))
+
+    def _write_held(self, blocks: list[dict[str, np.ndarray]]) -> None:
+        """The table of the blocks kept: one table in memory, its file written with the same row groups."""
+        self._blocks = None
+        starts = np.cumsum([0] + [len(next(iter(b.values()))) for b in blocks]).tolist() if blocks else None
+        arrays = {}
+        for name in list(blocks[0]) if blocks else []:
+            arrays[name] = blocks[0].pop(name) if len(blocks) == 1 else np.concatenate([b.pop(name) for b in blocks])
+            arrays[name].flags.writeable = False
+        write_arrays(self.path, arrays, self.meta, hashed=self.hashed, blocks=starts)
 
 
 __all__ = ["ROW_GROUP", "TableReader", "TableWriter"]

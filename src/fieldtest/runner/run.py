@@ -6,6 +6,7 @@ one process or in parallel, are :mod:`fieldtest.runner.campaign_runs`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 import traceback
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.io.behind import settle, writing_behind
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, load_run_config, run_id_of, source_path
 from fieldtest.io.store import HELD, RunStore, dumps_json, write_bytes, write_json
@@ -45,6 +47,17 @@ class RunOutcome:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+
+@dataclass
+class _Ran:
+    """A stage that ran, before its lock record is written: what the record will hold."""
+
+    stage: Stage
+    params: dict
+    raw_inputs: dict[str, str] | None
+    input_prints: dict
+    seconds: float
 
 
 def _failure(stage: str, exc: BaseException) -> dict[str, str]:
@@ -119,20 +132,27 @@ def _forced_from(names: tuple[str, ...], force_from: str | None) -> int:
     return names.index(force_from)
 
 
+def _upstream_inputs(upstream: dict[str, dict[str, str]]) -> dict[str, str]:
+    """A stage's inputs: the digests of what the stages before it wrote."""
+    return {f"{k}/{n}": h for k, v in upstream.items() for n, h in v.items()}
+
+
 def _decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[str, dict[str, str]],
-            params: dict, *, forced: bool) -> tuple[str | None, dict[str, str], dict]:
-    """Why ``stage`` must run (``None``: its lock record holds), and its input fingerprints."""
+            params: dict, *, forced: bool) -> tuple[str | None, dict[str, str] | None, dict]:
+    """Why ``stage`` must run (``None``: its lock record holds), and the fingerprints of its raw
+    inputs (ingest's; ``None`` for a stage whose inputs are what the stages before it wrote)."""
     if stage.name == "ingest":
-        inputs, prints = _raw_inputs(ctx.run_dir, ctx.config, entry)
+        raw, prints = _raw_inputs(ctx.run_dir, ctx.config, entry)
     else:
-        inputs, prints = {f"{k}/{n}": h for k, v in upstream.items() for n, h in v.items()}, {}
+        raw, prints = None, {}
     if forced:
-        return "forced", inputs, prints
-    reason = why_run(entry, version=stage.version, params=params, inputs=inputs,
+        return "forced", raw, prints
+    reason = why_run(entry, version=stage.version, params=params,
+                     inputs=raw if raw is not None else _upstream_inputs(upstream),
                      outputs=_current_outputs(ctx.store, entry))
     if reason is None and not ctx.store.has_summary(stage.name):
         reason = "its summary is missing"
-    return reason, inputs, prints
+    return reason, raw, prints
 
 
 def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline: tuple[Stage, ...] | None = None,
@@ -240,62 +260,111 @@ def process_run(
         _write_if_changed(store.results_path, results)
         return results
 
-    for i, stage in enumerate(pipeline):
-        entry = lock.entry(stage.name)
-        if stage.name not in wanted:
-            if entry:
-                upstream[stage.name] = digests(entry["outputs"])
-            continue
-        if errors and not stage.always:
-            store.clear_stage(stage.name)  # never leave results of older inputs behind a failure
-            lock.forget(stage.name)
-            continue
-        section = getattr(params, stage.name, None)
-        section_values = section.model_dump(mode="json") if section is not None else {}
-        reason, inputs, input_prints = _decide(stage, entry, ctx, upstream, section_values,
-                                               forced=force or i >= forced_from)
-        if reason is None and not (errors and stage.always):
-            skipped.append(stage.name)
-            upstream[stage.name] = digests(entry["outputs"])
-            if progress:
-                progress(store.run_id, stage.name, "skipped")
-            continue
+    def failed(stage: Stage, exc: Exception) -> None:
+        nonlocal tb
+        errors.append(_failure(stage.name, exc))
+        tb = traceback.format_exc()
         if progress:
-            progress(store.run_id, stage.name, "start")
-        if not ran and store.results_path.is_file():
-            mark_running(store.results_path, stage.name)  # no stale truth while the run's outputs change
-        store.clear_stage(stage.name)  # a stage half rewritten never counts as done
-        lock.forget(stage.name)
-        lock.save()
-        if stage.always:
-            results_now()  # what a report stage reads
-        t_stage = time.perf_counter()
+            progress(store.run_id, stage.name, "failed")
+
+    def discard(stage: Stage) -> None:
+        """What a stage that is not kept wrote, or is writing behind it: waited for, and let go."""
+        with contextlib.suppress(Exception):  # no artefact: its errors are not the run's
+            settle(store.root / stage.name)
+        HELD.forget(store.root / stage.name)
+
+    def commit(done: _Ran) -> bool:
+        """Wait for what a stage that ran writes behind it, then record it in the lock record; whether it could."""
+        t = time.perf_counter()
         try:
-            output = stage.func(ctx, section)
-        except Exception as exc:  # one bad run must never stop a batch
-            errors.append(_failure(stage.name, exc))
-            tb = traceback.format_exc()
-            if progress:
-                progress(store.run_id, stage.name, "failed")
-            continue
-        store.write_summary(stage.name, {
-            "stage": stage.name,
-            "version": stage.version,
-            "params": section_values,
-            "results": output.results,
-            "warnings": output.warnings,
-            "notes": output.notes,
-            "inputs": output.inputs,
-        })
-        outputs = _outputs(store, stage)
+            settle(store.root / done.stage.name)
+            outputs = _outputs(store, done.stage)
+        except Exception as exc:  # its files could not be written: it did not run
+            store.clear_stage(done.stage.name)
+            discard(done.stage)
+            failed(done.stage, exc)
+            return False
+        # the outputs of the stages before it, the one written behind it included, once they are all recorded
+        inputs = done.raw_inputs if done.raw_inputs is not None else _upstream_inputs(upstream)
         if not errors:  # a report drawn for a failed run is not a result to keep
-            lock.record(stage.name, version=stage.version, params=section_values, inputs=inputs,
-                        input_prints=input_prints, outputs=outputs, seconds=time.perf_counter() - t_stage)
-        upstream[stage.name] = digests(outputs)
-        ran.append(stage.name)
+            lock.record(done.stage.name, version=done.stage.version, params=done.params, inputs=inputs,
+                        input_prints=done.input_prints, outputs=outputs,
+                        seconds=done.seconds + time.perf_counter() - t)
+        upstream[done.stage.name] = digests(outputs)
+        ran.append(done.stage.name)
         lock.save()
         if progress:
-            progress(store.run_id, stage.name, "ran")
+            progress(store.run_id, done.stage.name, "ran")
+        return True
+
+    # The stage that ran last, while its tables are still being written behind it: the next
+    # stage runs meanwhile when its lock record cannot hold anyway (it has none, or it is forced).
+    behind_us: _Ran | None = None
+    with writing_behind():
+        for i, stage in enumerate(pipeline):
+            entry = lock.entry(stage.name)
+            forced = force or i >= forced_from
+            if behind_us is not None and (stage.name not in wanted or errors or stage.always
+                                          or (entry is not None and not forced)):
+                commit(behind_us)  # this stage's decision, or what it reads, needs the stage before done
+                behind_us = None
+            if stage.name not in wanted:
+                if entry:
+                    upstream[stage.name] = digests(entry["outputs"])
+                continue
+            if errors and not stage.always:
+                store.clear_stage(stage.name)  # never leave results of older inputs behind a failure
+                lock.forget(stage.name)
+                continue
+            section = getattr(params, stage.name, None)
+            section_values = section.model_dump(mode="json") if section is not None else {}
+            reason, raw_inputs, input_prints = _decide(stage, entry, ctx, upstream, section_values, forced=forced)
+            if reason is None and not (errors and stage.always):
+                skipped.append(stage.name)
+                upstream[stage.name] = digests(entry["outputs"])
+                if progress:
+                    progress(store.run_id, stage.name, "skipped")
+                continue
+            if progress:
+                progress(store.run_id, stage.name, "start")
+            if not ran and behind_us is None and store.results_path.is_file():
+                mark_running(store.results_path, stage.name)  # no stale truth while the run's outputs change
+            store.clear_stage(stage.name)  # a stage half rewritten never counts as done
+            lock.forget(stage.name)
+            lock.save()
+            if stage.always:
+                results_now()  # what a report stage reads
+            t_stage = time.perf_counter()
+            try:
+                output = stage.func(ctx, section)
+            except Exception as exc:  # one bad run must never stop a batch
+                # unless the stage before could not write its tables: then this one ran on what never
+                # reached the store, and its failure is not its own
+                if behind_us is None or commit(behind_us):
+                    failed(stage, exc)
+                behind_us = None
+                discard(stage)
+                continue
+            seconds = time.perf_counter() - t_stage
+            if behind_us is not None:
+                ok = commit(behind_us)
+                behind_us = None
+                if not ok:  # it ran on tables that never reached the store
+                    discard(stage)
+                    continue
+            t_stage = time.perf_counter()
+            store.write_summary(stage.name, {
+                "stage": stage.name,
+                "version": stage.version,
+                "params": section_values,
+                "results": output.results,
+                "warnings": output.warnings,
+                "notes": output.notes,
+                "inputs": output.inputs,
+            })
+            behind_us = _Ran(stage, section_values, raw_inputs, input_prints, seconds + time.perf_counter() - t_stage)
+        if behind_us is not None:
+            commit(behind_us)
     if not keep_tables:
         HELD.forget(store.root)  # the hand-off between this run's stages is over: its memory goes back
     results = results_now()
