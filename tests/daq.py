@@ -28,7 +28,7 @@ def write_run(folder: Path, sources: dict[str, dict], **run) -> Path:
 
 def ingest(run: Path, out: Path) -> tuple[object, dict]:
     """Run the ingest stage; the outcome and, when it is ok, every source's (columns, metadata)."""
-    from fieldtest.io.store import read_table
+    from fieldtest.io.tables import read_table
     from fieldtest.runner.run import process_run
 
     outcome = process_run(run, out, stages=("ingest",))

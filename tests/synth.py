@@ -34,7 +34,7 @@ def write_simple_run(folder: Path, fmt: str = "csv", **kwargs) -> Path:
 def csv_to_table(path: Path, spec, conversions: list[tuple[str, str, float, float]] | None = None) -> dict:
     """Stream a CSV source into Parquet as ingest does (layout first, then the parse) and read it back."""
     from fieldtest.io.readers import csv
-    from fieldtest.io.store import read_table
+    from fieldtest.io.tables import read_table
 
     if conversions is None:
         conversions = [(c.column, c.column.strip(), 1.0, 0.0) for c in spec.channels.values()]

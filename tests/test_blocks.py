@@ -23,7 +23,7 @@ from fieldtest.core.safety import ExceedanceFinder, exceedances
 from fieldtest.core.sync import _xcorr_lag
 from fieldtest.core.timebase import check_time, check_time_blocks
 from fieldtest.io.blocks import TableReader, TableWriter
-from fieldtest.io.store import read_table
+from fieldtest.io.tables import read_table
 from fieldtest.stages.blocked import lowpassed_blocks
 
 FS = 260.0
@@ -255,7 +255,7 @@ def test_a_grid_too_long_to_hold_goes_through_a_temporary_table_to_the_same_alig
     hour does), and spills it to a temporary table beyond: the aligned table is the same."""
     from synth import write_simple_run
 
-    from fieldtest.io.store import HELD
+    from fieldtest.io.tables import HELD
     from fieldtest.runner.run import process_run
     from fieldtest.stages import sync
     from fieldtest.stages.params import Params, PipelineParams

@@ -15,7 +15,8 @@ from conftest import POOLS
 from fieldtest.io import digest
 from fieldtest.io.blocks import TableWriter
 from fieldtest.io.digest import hash_soon, sha256_file
-from fieldtest.io.store import write_json, write_table
+from fieldtest.io.store import write_json
+from fieldtest.io.tables import write_table
 
 
 def _read(path) -> str:

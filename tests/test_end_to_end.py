@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from fieldtest.io.store import read_json, read_table
+from fieldtest.io.store import read_json
+from fieldtest.io.tables import read_table
 
 FS = 260.0
 

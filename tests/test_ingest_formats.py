@@ -10,7 +10,7 @@ from daq import nptdms_data
 from synth import P_STATIC_N, csv_to_table, read_binary, write_simple_run
 
 from fieldtest.io.runconfig import SourceSpec, load_run_config
-from fieldtest.io.store import read_table
+from fieldtest.io.tables import read_table
 from fieldtest.runner.run import process_run
 
 FORMATS = ["csv", "csv-eu", "parquet", "tdms", "mdf4"]

@@ -7,7 +7,8 @@ import json
 import numpy as np
 from synth import P_STATIC_N, simple_sources
 
-from fieldtest.io.store import read_json, read_table
+from fieldtest.io.store import read_json
+from fieldtest.io.tables import read_table
 from fieldtest.io.writers import write_run
 from fieldtest.runner.run import process_run
 

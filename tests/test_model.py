@@ -237,7 +237,7 @@ def test_predict_flags_the_same_exceedances_as_the_wheelset(sim_campaign, tmp_pa
     to_w = lambda t: sync["offset_s"] + (1 + sync["drift_ppm"] * 1e-6) * t  # noqa: E731
     flagged = [(to_w(e["start_s"]), to_w(e["end_s"]), abs(e["max"])) for e in pred["exceedances"]]
     # the wheelset-based events at the same level, from the calibration run's filtered D
-    from fieldtest.io.store import read_table
+    from fieldtest.io.tables import read_table
 
     cols, _ = read_table(out / "PULSE" / "filter" / "filtered.parquet")
     measured = [(e.start_s, e.end_s, abs(e.max)) for e in exceedances(

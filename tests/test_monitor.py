@@ -183,7 +183,7 @@ unit = "mm"
 def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign, tmp_path):
     """After the filter settles, the monitor's D̂ is predict's, delayed by the causal filter's group delay."""
     from fieldtest.io.runconfig import load_run_config
-    from fieldtest.io.store import read_table
+    from fieldtest.io.tables import read_table
     from fieldtest.runner.campaign_runs import load_coefficients, predict_campaign
     from fieldtest.runner.monitor import MonitorSettings, ReplayFeed, Session, estimator_for
 

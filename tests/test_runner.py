@@ -50,7 +50,7 @@ ALL = ["ingest", "sync", "filter", "spectrum", "fit", "report"]
 
 def test_the_campaign_step_reads_the_last_runs_tables_from_memory_then_lets_them_go(campaign, monkeypatch):
     from fieldtest.io.blocks import TableReader
-    from fieldtest.io.store import HELD
+    from fieldtest.io.tables import HELD
     from fieldtest.runner import campaign_runs as runner
     from fieldtest.stages.params import Params, ReportParams
 

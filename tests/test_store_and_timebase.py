@@ -9,7 +9,8 @@ from synth import write_simple_run
 
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.store import atomic_file, read_table, write_json, write_table
+from fieldtest.io.store import atomic_file, write_json
+from fieldtest.io.tables import read_table, write_table
 from fieldtest.runner.run import process_run
 
 
@@ -103,31 +104,31 @@ def test_remove_temporaries_takes_only_temporary_files(tmp_path):
 def test_a_written_table_is_handed_on_from_memory_exactly_as_the_file_reads(tmp_path):
     import os
 
-    from fieldtest.io import store
+    from fieldtest.io import tables
 
     path = tmp_path / "sync" / "aligned.parquet"
     cols = {"time_s": np.arange(1000) / 260.0, "valid": np.arange(1000) % 7 != 0,
             "roll_deg": np.float32(np.linspace(0, 1, 1000)), "n": np.arange(1000, dtype=np.int16)}
-    store.write_table(path, cols, {"grid_rate_hz": np.float64(260.0), "gap": float("nan"), "units": {"roll": "deg"}})
-    held, held_meta = store.read_table(path, ["valid", "roll_deg", "n"])
-    assert store.HELD.get(path, None) is not None  # from memory
-    store.read_table(path)[0].pop("valid")  # a caller's dict is its own
-    assert "valid" in store.read_table(path)[0]
-    store.HELD.entries.clear()
-    disk, disk_meta = store.read_table(path, ["valid", "roll_deg", "n"])
+    tables.write_table(path, cols, {"grid_rate_hz": np.float64(260.0), "gap": float("nan"), "units": {"roll": "deg"}})
+    held, held_meta = tables.read_table(path, ["valid", "roll_deg", "n"])
+    assert tables.HELD.get(path, None) is not None  # from memory
+    tables.read_table(path)[0].pop("valid")  # a caller's dict is its own
+    assert "valid" in tables.read_table(path)[0]
+    tables.HELD.entries.clear()
+    disk, disk_meta = tables.read_table(path, ["valid", "roll_deg", "n"])
     assert held_meta == disk_meta == {"grid_rate_hz": 260.0, "gap": None, "units": {"roll": "deg"}}
     for name in disk:
         assert held[name].dtype == disk[name].dtype and np.array_equal(held[name], disk[name])
         assert not held[name].flags.writeable  # a stage cannot change what the next one reads
     # a file changed since (another process, or a re-run) is read from disk, never the stale copy
-    store.write_table(path, cols, {"a": 1})
+    tables.write_table(path, cols, {"a": 1})
     os.utime(path, ns=(1, 1))
-    assert store.HELD.get(path, None) is None
-    store.write_table(path, cols, {"a": 1})
-    store.HELD.forget(tmp_path)  # a finished run's tables go
-    assert store.HELD.get(path, None) is None
+    assert tables.HELD.get(path, None) is None
+    tables.write_table(path, cols, {"a": 1})
+    tables.HELD.forget(tmp_path)  # a finished run's tables go
+    assert tables.HELD.get(path, None) is None
     # the hand-off holds no more than its budget
-    small = store._Held(budget_bytes=10_000)
+    small = tables._Held(budget_bytes=10_000)
     small.put(path, {"x": np.zeros(1000)}, {})
     assert small.get(path, None) is not None
     small.put(tmp_path / "sync" / "aligned.parquet", {"x": np.zeros(2000)}, {})
@@ -137,7 +138,7 @@ def test_a_written_table_is_handed_on_from_memory_exactly_as_the_file_reads(tmp_
 def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_path, monkeypatch):
     import pyarrow.parquet as pq
 
-    from fieldtest.io import store
+    from fieldtest.io import tables
     from fieldtest.io.blocks import TableReader, TableWriter
 
     rng = np.random.default_rng(0)
@@ -148,21 +149,21 @@ def test_a_table_of_several_blocks_is_handed_on_while_it_fits_the_budget(tmp_pat
         for block in blocks:
             writer.write(block)
     assert pq.ParquetFile(path).metadata.num_row_groups == 3
-    assert store.HELD.get(path, None) is not None
+    assert tables.HELD.get(path, None) is not None
     reader = TableReader(path)
     from_memory = reader.read(["valid", "D"], 400, 1100)
-    store.HELD.entries.clear()
+    tables.HELD.entries.clear()
     from_file = reader.read(["valid", "D"], 400, 1100)
     for name in from_file:
         assert from_memory[name].dtype == from_file[name].dtype
         np.testing.assert_array_equal(from_memory[name], from_file[name])
     np.testing.assert_array_equal(from_file["D"], np.concatenate([b["D"] for b in blocks])[400:1100])
     # a table larger than the hand-off's budget is read back from its file
-    monkeypatch.setattr(store.HELD, "budget_bytes", 20_000)
+    monkeypatch.setattr(tables.HELD, "budget_bytes", 20_000)
     with TableWriter(path, {"grid_rate_hz": 260.0}) as writer:
         for block in blocks:
             writer.write(block)
-    assert store.HELD.get(path, None) is None
+    assert tables.HELD.get(path, None) is None
     assert reader.read(["D"], 0, 10)["D"].size == 10
 
 
@@ -180,10 +181,10 @@ def test_a_table_in_blocks_goes_to_the_disk_while_it_is_written_and_is_fsynced_w
     import threading
     import time
 
-    from fieldtest.io import store
+    from fieldtest.io import tables
     from fieldtest.io.blocks import TableWriter
 
-    monkeypatch.setattr(store.HELD, "budget_bytes", 100_000)  # a day's log, at this test's scale
+    monkeypatch.setattr(tables.HELD, "budget_bytes", 100_000)  # a day's log, at this test's scale
 
     fsyncs, real = [], os.fsync
 
@@ -208,10 +209,10 @@ def test_a_disk_error_of_a_block_written_behind_fails_the_table_and_leaves_no_fi
     import os
     import threading
 
-    from fieldtest.io import store
+    from fieldtest.io import tables
     from fieldtest.io.blocks import TableWriter
 
-    monkeypatch.setattr(store.HELD, "budget_bytes", 100_000)  # written block by block
+    monkeypatch.setattr(tables.HELD, "budget_bytes", 100_000)  # written block by block
     real = os.fsync
 
     def fsync(fd):
@@ -256,7 +257,7 @@ def test_a_csv_sources_table_is_read_from_disk_once_and_sync_takes_it_from_memor
     """polars streams a CSV into ingest's Parquet file by name: ingest reads it back whole, once,
     for its checks, and hands it on; sync reads nothing of it from disk. Beyond the hand-off's
     budget (both tables together) neither is held, and the checks and sync read them back in blocks."""
-    from fieldtest.io import store
+    from fieldtest.io import tables
 
     run = write_simple_run(tmp_path / "raw" / "R1", duration_s=30.0)
     ingested = {"wheelset.parquet", "posture.parquet"}
@@ -268,7 +269,7 @@ def test_a_csv_sources_table_is_read_from_disk_once_and_sync_takes_it_from_memor
     sizes = [sum(a.nbytes for a in read_table(tmp_path / "held" / "R1" / "ingest" / n)[0].values()) for n in ingested]
     for folder, budget in (("apart", max(sizes)), ("spilled", 10_000)):
         reads.clear()
-        monkeypatch.setattr(store.HELD, "budget_bytes", budget)
+        monkeypatch.setattr(tables.HELD, "budget_bytes", budget)
         assert not process_run(run, tmp_path / folder, stages=("ingest", "sync")).errors
         assert {r for r in reads if r[0] in ingested} == {("posture.parquet", "row groups"),
                                                           ("wheelset.parquet", "row groups")}, folder
@@ -281,17 +282,17 @@ def test_hold_takes_only_tables_it_can_size_within_the_budget(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from fieldtest.io import store
+    from fieldtest.io import tables
 
     numbers, text = tmp_path / "numbers.parquet", tmp_path / "text.parquet"
     pq.write_table(pa.table({"time_s": np.arange(100.0), "ok": np.arange(100) % 2 == 0}), numbers)
     pq.write_table(pa.table({"time_s": np.arange(100.0), "note": ["x"] * 100}), text)
-    store.hold([numbers, text])  # a text column has no size in the metadata: neither is held
-    assert store.HELD.get(numbers, None) is None and store.HELD.get(text, None) is None
-    store.hold([numbers])
-    held, _ = store.HELD.get(numbers, None)
+    tables.hold([numbers, text])  # a text column has no size in the metadata: neither is held
+    assert tables.HELD.get(numbers, None) is None and tables.HELD.get(text, None) is None
+    tables.hold([numbers])
+    held, _ = tables.HELD.get(numbers, None)
     assert held["ok"].dtype == bool and not held["time_s"].flags.writeable
-    store.HELD.entries.clear()
+    tables.HELD.entries.clear()
 
 
 @pytest.mark.parametrize("values", [np.linspace(0, 1, 7), np.float32([1.5, np.nan, -2]), np.arange(5, dtype=np.int16),

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from synth import write_simple_run
 
-from fieldtest.io import behind, store
+from fieldtest.io import behind, tables
 from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.io.digest import sha256_file, sha256_now
 from fieldtest.runner import registry
@@ -31,7 +31,7 @@ def held_back(monkeypatch):
     (``gate.reached`` is set once a write waits there)."""
     gate = threading.Event()
     gate.reached = threading.Event()
-    real = store.atomic_file
+    real = tables.atomic_file
 
     def atomic_file(path, **kwargs):
         if threading.current_thread().name.startswith("fieldtest-write"):
@@ -39,7 +39,7 @@ def held_back(monkeypatch):
             assert gate.wait(30), "the test never let the write go"
         return real(path, **kwargs)
 
-    monkeypatch.setattr(store, "atomic_file", atomic_file)
+    monkeypatch.setattr(tables, "atomic_file", atomic_file)
     yield gate
     gate.set()
 
@@ -47,12 +47,12 @@ def held_back(monkeypatch):
 def test_a_table_written_behind_is_read_before_its_file_is_there_and_is_the_same_file(tmp_path, held_back):
     cols, meta = _columns(), {"grid_rate_hz": 260.0}
     plain = tmp_path / "plain" / "filtered.parquet"
-    store.write_table(plain, cols, meta)  # outside writing_behind: written before the call returns
+    tables.write_table(plain, cols, meta)  # outside writing_behind: written before the call returns
     path = tmp_path / "behind" / "filtered.parquet"
     with behind.writing_behind():
-        store.write_table(path, cols, meta)
+        tables.write_table(path, cols, meta)
     assert not path.exists() and behind.pending(path)
-    arrays, got = store.read_table(path)  # the next stage reads it from memory meanwhile
+    arrays, got = tables.read_table(path)  # the next stage reads it from memory meanwhile
     assert got == meta and np.array_equal(arrays["D"], cols["D"]) and np.array_equal(arrays["valid"], cols["valid"])
     reader = TableReader(path)
     assert reader.n_rows == 5000 and reader.meta == meta
@@ -62,19 +62,19 @@ def test_a_table_written_behind_is_read_before_its_file_is_there_and_is_the_same
     assert not behind.pending(path)
     assert path.read_bytes() == plain.read_bytes()
     assert sha256_file(path) == sha256_now(path)  # hashed on the way out, as a write in the stage is
-    assert store.HELD.get(path, None) is not None  # held from now on as the file written
+    assert tables.HELD.get(path, None) is not None  # held from now on as the file written
 
 
 def test_a_reader_that_does_not_hold_a_table_waits_for_its_write(tmp_path, held_back):
     cols = _columns()
     path = tmp_path / "sync" / "aligned.parquet"
     with behind.writing_behind():
-        store.write_table(path, cols, {})
-    store.HELD.forget(tmp_path)  # not held (beyond the budget, say): only the file can answer
+        tables.write_table(path, cols, {})
+    tables.HELD.forget(tmp_path)  # not held (beyond the budget, say): only the file can answer
     released = []
     timer = threading.Timer(0.3, lambda: (released.append(True), held_back.set()))
     timer.start()
-    arrays, _ = store.read_table(path)
+    arrays, _ = tables.read_table(path)
     assert released == [True]
     np.testing.assert_array_equal(arrays["D"], cols["D"])
     timer.join()
@@ -97,17 +97,17 @@ def test_a_table_in_blocks_is_written_behind_with_the_row_groups_of_its_blocks(t
 
 
 def test_a_write_behind_that_fails_raises_where_it_is_waited_for_and_leaves_nothing(tmp_path, monkeypatch):
-    real = store.parquet_writer
+    real = tables.parquet_writer
 
     def parquet_writer(fh, schema):
         if threading.current_thread().name.startswith("fieldtest-write"):
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(fh, schema)
 
-    monkeypatch.setattr(store, "parquet_writer", parquet_writer)
+    monkeypatch.setattr(tables, "parquet_writer", parquet_writer)
     path = tmp_path / "filter" / "filtered.parquet"
     with behind.writing_behind():
-        store.write_table(path, _columns(), {})
+        tables.write_table(path, _columns(), {})
     with pytest.raises(OSError, match="No space left"):
         behind.settle(path)
     behind.settle(path)  # raised once, to the stage that wrote it
@@ -147,14 +147,14 @@ def test_the_next_stage_computes_while_a_stage_is_written_and_the_stage_is_done_
 
 def test_a_stage_whose_write_behind_fails_fails_and_the_stage_that_ran_meanwhile_is_not_kept(tmp_path, monkeypatch):
     run = write_simple_run(tmp_path / "raw" / "R1", duration_s=20.0)
-    real = store.parquet_writer
+    real = tables.parquet_writer
 
     def parquet_writer(fh, schema):
         if threading.current_thread().name.startswith("fieldtest-write") and "D" in schema.names:
             raise OSError(errno.ENOSPC, "No space left on device")  # the aligned table
         return real(fh, schema)
 
-    monkeypatch.setattr(store, "parquet_writer", parquet_writer)
+    monkeypatch.setattr(tables, "parquet_writer", parquet_writer)
     out = tmp_path / "out"
     outcome = process_run(run, out, stages=("ingest", "sync", "filter"))
     assert [e["stage"] for e in outcome.errors] == ["sync"]
@@ -164,7 +164,7 @@ def test_a_stage_whose_write_behind_fails_fails_and_the_stage_that_ran_meanwhile
     assert sorted(RunLock(root).stages) == ["ingest"]
     assert not (root / "sync" / "summary.json").exists() and not (root / "filter" / "summary.json").exists()
     assert not list(root.rglob(".*.tmp*"))
-    monkeypatch.setattr(store, "parquet_writer", real)
+    monkeypatch.setattr(tables, "parquet_writer", real)
     again = process_run(run, out, stages=("ingest", "sync", "filter"))
     assert again.ok and again.ran == ["sync", "filter"]
 
@@ -172,12 +172,12 @@ def test_a_stage_whose_write_behind_fails_fails_and_the_stage_that_ran_meanwhile
 def test_an_interrupted_command_drops_the_writes_not_started_and_finishes_the_one_under_way(tmp_path, held_back):
     first, second = tmp_path / "sync" / "aligned.parquet", tmp_path / "filter" / "filtered.parquet"
     with behind.writing_behind():
-        store.write_table(first, _columns(), {})  # under way: held back at its start
-        store.write_table(second, _columns(), {})  # queued behind it
+        tables.write_table(first, _columns(), {})  # under way: held back at its start
+        tables.write_table(second, _columns(), {})  # queued behind it
     assert held_back.reached.wait(30)
     behind.abandon()
     held_back.set()
     behind.wait(first)
     behind.wait(second)
-    assert store.read_table_meta(first) == {} and not second.exists()
+    assert tables.read_table_meta(first) == {} and not second.exists()
     assert not list(tmp_path.rglob(".*.tmp*"))

@@ -2,7 +2,7 @@
 
 Inside :func:`writing_behind` (the runner does this for the stages of one run), a table a
 stage hands to the store is in memory at once for the stages that read it
-(:data:`~fieldtest.io.store.HELD`), and its file is written on the writer thread while the
+(:data:`~fieldtest.io.tables.HELD`), and its file is written on the writer thread while the
 stage, and the next one, go on computing. How a file is written does not change: the same
 temporary file beside the target, fsynced, then moved over it. What changes is when, and
 who waits:

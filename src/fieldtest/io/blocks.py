@@ -5,7 +5,7 @@ that hold it; a :class:`TableWriter` appends blocks as row groups and replaces t
 atomically when it is closed without error (an interrupted stage leaves no artefact that
 looks complete). A table written in one block goes through :func:`write_table`, so it is
 also handed to the next stage in memory. A table of many blocks is handed on too while it
-fits the hand-off's budget (:data:`~fieldtest.io.store.HELD`, 256 MB): an hour's tables do,
+fits the hand-off's budget (:data:`~fieldtest.io.tables.HELD`, 256 MB): an hour's tables do,
 a day's do not, and those are read back block by block, so the hand-off never holds what
 the block size is there to bound.
 """
@@ -25,17 +25,8 @@ import numpy as np
 from fieldtest.errors import StageError
 from fieldtest.io import behind
 from fieldtest.io.arrow import arrow_table, column_array
-from fieldtest.io.store import (
-    HELD,
-    META_KEY,
-    ROW_GROUP,
-    as_read,
-    atomic_file,
-    dumps_json,
-    parquet_writer,
-    read_table_meta,
-    write_arrays,
-)
+from fieldtest.io.store import atomic_file, dumps_json
+from fieldtest.io.tables import HELD, META_KEY, ROW_GROUP, as_read, parquet_writer, read_table_meta, write_arrays
 from fieldtest.io.worker_thread import WorkerThread
 
 #: The thread for the fsyncs of tables still being written (it waits on the disk, not the CPU).
@@ -119,7 +110,7 @@ class TableWriter:
 
     Use as a context manager; :meth:`write` takes one block. While the blocks together fit the
     hand-off's budget they are kept (copies, read-only) and the table is written when it closes,
-    with :func:`~fieldtest.io.store.write_arrays`: handed on in memory, and behind the stage
+    with :func:`~fieldtest.io.tables.write_arrays`: handed on in memory, and behind the stage
     inside the runner. A longer table is written to its file block by block from the block that
     passes the budget on, and later stages read it back in blocks. Metadata may be completed
     after the blocks (``writer.meta.update(...)``): it is written when the table closes.

@@ -17,7 +17,7 @@ from fieldtest.core.dsp import lowpass_valid
 from fieldtest.core.envelope import Envelope
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.io.blocks import TableReader
-from fieldtest.io.store import read_table
+from fieldtest.io.tables import read_table
 from fieldtest.report import figures
 from fieldtest.report.document import Image
 

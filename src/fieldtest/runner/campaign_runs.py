@@ -14,7 +14,8 @@ from pathlib import Path
 
 from fieldtest.errors import CalibrationError, ConfigError, FieldtestError
 from fieldtest.io.runconfig import campaign_folder, find_run_dirs, load_run_config, run_id_of
-from fieldtest.io.store import HELD, remove_temporaries
+from fieldtest.io.store import remove_temporaries
+from fieldtest.io.tables import HELD
 from fieldtest.runner import pool, registry
 from fieldtest.runner.run import Progress, RunOutcome, edit_results, process_run
 from fieldtest.stages.params import Params, PipelineParams, PredictParams, PredictPipelineParams

@@ -252,7 +252,8 @@ class ReplayFeed:
         import tempfile
 
         from fieldtest.core.signals import TIME_COLUMN
-        from fieldtest.io.store import read_json, read_table
+        from fieldtest.io.store import read_json
+        from fieldtest.io.tables import read_table
         from fieldtest.runner.run import process_run
         from fieldtest.stages.params import IngestParams, Params
 

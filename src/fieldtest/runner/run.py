@@ -18,7 +18,8 @@ from fieldtest.errors import ConfigError, FieldtestError
 from fieldtest.io.behind import settle, writing_behind
 from fieldtest.io.results import build_results
 from fieldtest.io.runconfig import RunConfig, load_run_config, run_id_of, source_path
-from fieldtest.io.store import HELD, RunStore, dumps_json, write_bytes, write_json
+from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
+from fieldtest.io.tables import HELD
 from fieldtest.io.vehicles import search_path
 from fieldtest.runner import registry
 from fieldtest.runner.lock import RunLock, digests, fingerprint, prefetch, why_run

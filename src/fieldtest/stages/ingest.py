@@ -20,7 +20,8 @@ from fieldtest.io.digest import sha256_file
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
-from fieldtest.io.store import META_KEY, dumps_json, hold, scratch_folder, write_table
+from fieldtest.io.store import dumps_json, scratch_folder
+from fieldtest.io.tables import META_KEY, hold, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams

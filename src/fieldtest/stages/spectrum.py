@@ -14,7 +14,7 @@ from fieldtest.core.spectral_peak import (
     spectral_peak,
 )
 from fieldtest.io.blocks import TableReader
-from fieldtest.io.store import write_table
+from fieldtest.io.tables import write_table
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import SpectrumParams
 from fieldtest.stages.sync import ALIGNED

@@ -22,7 +22,8 @@ from fieldtest.core.sync import (
 )
 from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
-from fieldtest.io.store import HELD, write_json
+from fieldtest.io.store import write_json
+from fieldtest.io.tables import HELD
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.blocked import Resampler, Source, despike, lowpassed_blocks
 from fieldtest.stages.params import SyncParams
@@ -120,7 +121,7 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
 
 class _Grid:
     """The resampled grid between the two passes: held while it fits the hand-off's budget
-    (:data:`~fieldtest.io.store.HELD`, 256 MB: an hour's grid), else spilled to a temporary table."""
+    (:data:`~fieldtest.io.tables.HELD`, 256 MB: an hour's grid), else spilled to a temporary table."""
 
     def __init__(self, path) -> None:
         self.path = path
