@@ -181,3 +181,19 @@ def test_an_interrupted_command_drops_the_writes_not_started_and_finishes_the_on
     behind.wait(second)
     assert tables.read_table_meta(first) == {} and not second.exists()
     assert not list(tmp_path.rglob(".*.tmp*"))
+
+
+def test_a_source_ingest_finds_bad_leaves_no_table_once_its_write_behind_is_over(tmp_path, held_back):
+    import tomllib
+
+    import tomli_w
+
+    run = write_simple_run(tmp_path / "raw" / "R1", fmt="parquet", duration_s=20.0)
+    doc = tomllib.loads((run / "run.toml").read_text())
+    doc["sources"]["posture"]["channels"]["roll"]["scale"] = 1000.0  # far beyond any roll angle
+    (run / "run.toml").write_text(tomli_w.dumps(doc))
+    threading.Timer(0.3, held_back.set).start()  # the check fails while the table is still being written
+    outcome = process_run(run, tmp_path / "out", stages=("ingest",))
+    assert [e["stage"] for e in outcome.errors] == ["ingest"] and "roll" in outcome.errors[0]["message"]
+    assert not (tmp_path / "out" / "R1" / "ingest" / "posture.parquet").exists()
+    assert not list((tmp_path / "out").rglob(".*.tmp*"))

@@ -73,6 +73,11 @@ class _Held:
             if entry is not None and entry[1] is arrays:  # else let go already, or a later table took its place
                 entry[0] = self._stat(path)
 
+    def drop(self, path: Path) -> None:
+        """Let go of the table at ``path``."""
+        with self._lock:
+            self.entries.pop(self._name(path), None)
+
     def forget(self, folder: Path) -> None:
         """Drop what is held of the files under ``folder`` (a run whose stages are done)."""
         import pyarrow as pa
@@ -167,6 +172,14 @@ def parquet_writer(fh: BinaryIO, schema):
     return pq.ParquetWriter(fh, schema, compression="lz4", use_dictionary=False)
 
 
+def remove_table(path: Path) -> None:
+    """Remove a table a stage wrote and then found bad: once its write behind the stage is over, and
+    from the hand-off."""
+    behind.wait(path)
+    path.unlink(missing_ok=True)
+    HELD.drop(path)
+
+
 def as_read(table) -> dict[str, np.ndarray]:
     """The table's columns as Parquet gives them back: own, read-only copies."""
     out = {}
@@ -238,6 +251,7 @@ __all__ = [
     "parquet_writer",
     "read_table",
     "read_table_meta",
+    "remove_table",
     "write_arrays",
     "write_table",
 ]

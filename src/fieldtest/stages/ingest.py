@@ -21,7 +21,7 @@ from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
 from fieldtest.io.store import dumps_json, scratch_folder
-from fieldtest.io.tables import META_KEY, hold, write_table
+from fieldtest.io.tables import META_KEY, hold, remove_table, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -220,7 +220,7 @@ def check_source(written: WrittenSource, params: IngestParams, *, memory_mb: flo
                                        "values with a warning.")
             warnings.extend(f"{source}: {w}" for w in implausible)
     except IngestError as exc:
-        written.target.unlink(missing_ok=True)
+        remove_table(written.target)
         raise exc.within(file=str(written.path), source=source) from exc
 
     if abs(timebase.rate_deviation) > params.rate_tolerance:
