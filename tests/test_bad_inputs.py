@@ -22,9 +22,9 @@ def run(tmp_path):
     return write_simple_run(tmp_path / "raw" / "R01", "csv", duration_s=2.0)
 
 
-def _ingest(run, tmp_path, source="posture"):
+def _ingest(run, tmp_path, source="posture", *, in_memory=False):
     ctx = RunContext(run_dir=run, config=load_run_config(run), store=RunStore(tmp_path / "out", "R01"))
-    return check_source(write_source(ctx, source, IngestParams()), IngestParams())
+    return check_source(write_source(ctx, source, IngestParams(), in_memory=in_memory), IngestParams())
 
 
 def _edit_toml(run, old, new):
@@ -104,6 +104,21 @@ def _set_cell(run, row: int, value: str) -> None:
     cells[1] = value
     lines[row] = ",".join(cells)
     path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("cell", ["", "n/a", "truncated"])
+def test_a_csv_parsed_into_memory_gives_the_errors_of_the_streamed_parse(run, tmp_path, cell):
+    if cell == "truncated":
+        data = (run / "posture.csv").read_bytes()
+        (run / "posture.csv").write_bytes(data[: data.rfind(b",", 0, len(data) - 200) + 1])
+    else:
+        _set_cell(run, 10, cell)
+    messages = []
+    for in_memory in (False, True):
+        with pytest.raises(IngestError) as info:
+            _ingest(run, tmp_path / str(in_memory), in_memory=in_memory)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1] and "posture.csv: source 'posture', column " in messages[0]
 
 
 def test_a_csv_without_empty_cells_is_not_scanned_again_for_them(run, tmp_path, monkeypatch):

@@ -126,6 +126,14 @@ def _stuck():
 def sink_parquet(self, path, *args, **kwargs):
     _stuck()
 
+_collect = polars.LazyFrame.collect
+
+def collect(self, *args, **kwargs):
+    import threading
+    if threading.current_thread() is not threading.main_thread():  # the parse of a CSV log into memory
+        _stuck()
+    return _collect(self, *args, **kwargs)
+
 _read_table = pyarrow.parquet.read_table
 
 def read_table(source, *args, **kwargs):
@@ -134,6 +142,7 @@ def read_table(source, *args, **kwargs):
     return _read_table(source, *args, **kwargs)
 
 polars.LazyFrame.sink_parquet = sink_parquet
+polars.LazyFrame.collect = collect
 pyarrow.parquet.read_table = read_table
 """
 

@@ -253,17 +253,19 @@ def _parquet_reads(monkeypatch) -> list[tuple[str, str]]:
     return reads
 
 
-def test_a_csv_sources_table_is_read_from_disk_once_and_sync_takes_it_from_memory(tmp_path, monkeypatch):
-    """polars streams a CSV into ingest's Parquet file by name: ingest reads it back whole, once,
-    for its checks, and hands it on; sync reads nothing of it from disk. Beyond the hand-off's
-    budget (both tables together) neither is held, and the checks and sync read them back in blocks."""
+def test_csv_sources_that_fit_are_parsed_into_memory_and_longer_ones_are_streamed_and_read_back(tmp_path,
+                                                                                                  monkeypatch):
+    """CSV logs whose columns together fit the hand-off are parsed into memory: ingest's checks and
+    sync read nothing of them from disk. Beyond the budget (both tables together) polars streams
+    them into ingest's Parquet files, and the checks and sync read them back in blocks. The
+    aligned table is the same byte for byte."""
     from fieldtest.io import tables
 
     run = write_simple_run(tmp_path / "raw" / "R1", duration_s=30.0)
     ingested = {"wheelset.parquet", "posture.parquet"}
     reads = _parquet_reads(monkeypatch)
     assert not process_run(run, tmp_path / "held", stages=("ingest", "sync")).errors
-    assert sorted(r for r in reads if r[0] in ingested) == [("posture.parquet", "whole"), ("wheelset.parquet", "whole")]
+    assert [r for r in reads if r[0] in ingested] == []
 
     # all or none: each table alone fits this budget, the two together do not
     sizes = [sum(a.nbytes for a in read_table(tmp_path / "held" / "R1" / "ingest" / n)[0].values()) for n in ingested]

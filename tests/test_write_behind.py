@@ -27,14 +27,15 @@ def _columns(n: int = 5000) -> dict[str, np.ndarray]:
 
 @pytest.fixture
 def held_back(monkeypatch):
-    """The writer thread waits at the start of every table write until ``gate`` is set
-    (``gate.reached`` is set once a write waits there)."""
+    """The writer thread waits at the start of every table write (of the file named ``gate.only``,
+    if set) until ``gate`` is set; ``gate.reached`` is set once a write waits there."""
     gate = threading.Event()
     gate.reached = threading.Event()
+    gate.only = None
     real = tables.atomic_file
 
     def atomic_file(path, **kwargs):
-        if threading.current_thread().name.startswith("fieldtest-write"):
+        if threading.current_thread().name.startswith("fieldtest-write") and gate.only in (None, path.name):
             gate.reached.set()
             assert gate.wait(30), "the test never let the write go"
         return real(path, **kwargs)
@@ -124,6 +125,7 @@ def test_the_next_stage_computes_while_a_stage_is_written_and_the_stage_is_done_
     run = write_simple_run(tmp_path / "raw" / "R1", duration_s=20.0)
     root = tmp_path / "out" / "R1"
     seen = {}
+    held_back.only = "aligned.parquet"
 
     def filter_(func):
         def run_filter(ctx, params):

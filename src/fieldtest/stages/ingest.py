@@ -14,14 +14,14 @@ from fieldtest.core.blocks import block_rows
 from fieldtest.core.quality import channel_problems_blocks
 from fieldtest.core.signals import SIGNALS, TIME_COLUMN, required_signals
 from fieldtest.core.timebase import check_time_blocks
-from fieldtest.errors import IngestError
+from fieldtest.errors import FieldtestError, IngestError
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.digest import sha256_file
 from fieldtest.io.readers import Wanted, check_file, csv, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
 from fieldtest.io.store import dumps_json, scratch_folder
-from fieldtest.io.tables import META_KEY, hold, remove_table, write_table
+from fieldtest.io.tables import HELD, META_KEY, hold, remove_table, write_arrays, write_table
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -98,11 +98,12 @@ def _utc(start: dt.datetime | None, zone: dt.tzinfo) -> dt.datetime | None:
     return start.astimezone(dt.UTC)
 
 
-def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenSource:
+def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memory: bool = False) -> WrittenSource:
     """Read one source, convert its units and write ``ingest/<source>.parquet``.
 
     CSV is parsed in one streaming pass straight into the Parquet file, so memory stays far
-    below the size of the data. Binary formats are read whole by their libraries.
+    below the size of the data; or, ``in_memory``, into memory, and the table is written from
+    there (and handed to the next stage). Binary formats are read whole by their libraries.
     """
     spec = ctx.config.sources[source]
     path = source_path(ctx.run_dir, spec, source)
@@ -130,9 +131,13 @@ def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenS
         conversions, warnings = _conversions(spec, source, layout.units, where)
         start = _utc(spec.start or layout.start, zone)
         _describe(meta, conversions, start, declared=layout.units, resampled={})
+        steps = [(c.column, c.name, c.scale, c.offset) for c in conversions]
         try:
-            csv.stream(path, spec, layout, conversions=[(c.column, c.name, c.scale, c.offset) for c in conversions],
-                       target=target, metadata={META_KEY.decode(): dumps_json(meta)})
+            if in_memory:
+                write_arrays(target, csv.parse(path, spec, layout, conversions=steps), meta)
+            else:
+                csv.stream(path, spec, layout, conversions=steps, target=target,
+                           metadata={META_KEY.decode(): dumps_json(meta)})
         except IngestError as exc:
             raise exc.within(**where) from exc
         dtypes = {}
@@ -151,6 +156,16 @@ def write_source(ctx: RunContext, source: str, params: IngestParams) -> WrittenS
         warnings += [f"{source}: {c} was logged at {r['rate_hz']:.4g} Hz in group {r['group']} and is interpolated "
                      "onto the source's time base" for c, r in raw.resampled.items()]
     return WrittenSource(source, spec, path, target, conversions, digest, meta["start"], warnings, dtypes)
+
+
+def _csv_fits(ctx: RunContext, sources: list[str]) -> bool:
+    """Whether the columns of these CSV sources together fit the hand-off between stages (estimated)."""
+    try:
+        size = sum(csv.in_memory_bytes(source_path(ctx.run_dir, ctx.config.sources[s], s), ctx.config.sources[s])
+                   for s in sources)
+    except (OSError, FieldtestError):
+        return False  # write_source names the problem
+    return bool(sources) and size <= HELD.budget_bytes
 
 
 def _describe(meta: dict, conversions: list[Conversion], start: dt.datetime | None, *, declared: dict,
@@ -256,12 +271,16 @@ def _check_rate(rate_hz: float, nominal_hz: float, spec: SourceSpec, time_label:
 def run(ctx: RunContext, params: IngestParams) -> StageOutput:
     out = StageOutput()
     quality = {}
+    sources = [s for s in ctx.config.sources if params.only is None or s in params.only]
+    # CSV sources whose columns together fit the hand-off are parsed into memory, and their tables
+    # written from there (behind the stage, in the runner); longer logs are streamed to disk
+    texts = [s for s in sources if ctx.config.sources[s].format == "csv"]
+    in_memory = _csv_fits(ctx, texts)
     # every source is written before any is checked: the parser's buffers and the checks'
     # arrays are then never held at the same time, which keeps the peak memory of long logs down
-    written = [write_source(ctx, source, params) for source in ctx.config.sources
-               if params.only is None or source in params.only]
-    # the parser streamed the CSV sources to disk: read back once, here, for the checks and the next stages
-    hold([item.target for item in written if item.spec.format == "csv"])
+    written = [write_source(ctx, source, params, in_memory=in_memory) for source in sources]
+    if not in_memory:  # the parser streamed the CSV sources to disk: read back once, here, if they fit after all
+        hold([item.target for item in written if item.spec.format == "csv"])
     for item in written:
         info, warnings = check_source(item, params, memory_mb=ctx.memory_mb)
         quality[item.source] = info

@@ -2,7 +2,9 @@
 
 The layout is read first (:func:`open_csv`): metadata lines, the header, an optional units
 row, the first data row and the kind of its time cell. Then :func:`stream` parses the file in
-one pass of bounded memory straight into the ingest Parquet file. ``skip_rows`` counts
+one pass of bounded memory straight into the ingest Parquet file, or, for logs whose columns
+fit the hand-off between stages, :func:`parse` parses it into memory (the same parse, errors
+and checks), and the store writes the table behind the stage. ``skip_rows`` counts
 physical lines before the header, whatever they start with; comment lines elsewhere are
 dropped, and so are blank lines.
 """
@@ -15,6 +17,8 @@ import io
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from fieldtest.errors import IngestError
 from fieldtest.io.readers.base import (
@@ -265,6 +269,25 @@ def _time_expr(spec: SourceSpec, layout: CsvLayout):
     return (col * factor if factor != 1.0 else col), None
 
 
+def _frame(spec: SourceSpec, layout: CsvLayout, conversions: list[tuple[str, str, float, float]]):
+    """The parse as a polars LazyFrame (``time_s``, then the converted columns), and the raw columns it reads."""
+    import polars as pl
+
+    stripped = {n.strip(): n for n in layout.names}
+    time_name = spec.time.strip()
+    columns = list(dict.fromkeys([time_name, *(c[0].strip() for c in conversions)]))
+    schema = {c: pl.Float64 for c in columns}
+    schema[time_name] = {"int": pl.Int64, "float": pl.Float64}.get(layout.time_kind, pl.String)
+    time_expr, _ = _time_expr(spec, layout)
+    layout.reset()
+    lf = pl.scan_csv(layout.source, schema_overrides=schema, infer_schema=False,
+                     new_columns=list(stripped), skip_rows_after_header=int(spec.units_row), **_options(spec))
+    lf = (lf.filter(~pl.all_horizontal([pl.col(c).is_null() for c in columns]))  # blank lines
+          .select(time_expr.alias("time_s"),
+                  *[(pl.col(raw.strip()) * scale + offset).alias(name) for raw, name, scale, offset in conversions]))
+    return lf, columns
+
+
 def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list[tuple[str, str, float, float]],
            target: Path, metadata: dict[str, str]) -> None:
     """Parse a CSV source straight into a Parquet file, in a streaming pass of bounded memory.
@@ -279,29 +302,61 @@ def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list
     IngestError
     """
     import polars as pl
+    import pyarrow.parquet as pq
 
     from fieldtest.io.digest import hash_soon
     from fieldtest.io.store import atomic_path
 
-    stripped = {n.strip(): n for n in layout.names}
-    time_name = spec.time.strip()
-    columns = list(dict.fromkeys([time_name, *(c[0].strip() for c in conversions)]))
-    schema = {c: pl.Float64 for c in columns}
-    schema[time_name] = {"int": pl.Int64, "float": pl.Float64}.get(layout.time_kind, pl.String)
-    time_expr, _ = _time_expr(spec, layout)
-    layout.reset()
-    lf = pl.scan_csv(layout.source, schema_overrides=schema, infer_schema=False,
-                     new_columns=list(stripped), skip_rows_after_header=int(spec.units_row), **_options(spec))
-    lf = (lf.filter(~pl.all_horizontal([pl.col(c).is_null() for c in columns]))  # blank lines
-          .select(time_expr.alias("time_s"),
-                  *[(pl.col(raw.strip()) * scale + offset).alias(name) for raw, name, scale, offset in conversions]))
+    lf, columns = _frame(spec, layout, conversions)
     with atomic_path(target) as tmp:
         try:
             interruptibly(lambda: lf.sink_parquet(tmp, compression="lz4", metadata=metadata))
         except pl.exceptions.PolarsError as exc:
             raise _diagnose(spec, layout, columns, exc) from exc
-        _check_nulls(tmp, path, conversions, spec)
+        # the file's footer counts the rows and, per row group, each column's nulls (polars writes
+        # these statistics): a file with none is not read again
+        footer = pq.read_metadata(tmp)
+        stats = [footer.row_group(g).column(c).statistics for g in range(footer.num_row_groups)
+                 for c in range(footer.num_columns)]
+        none = all(st is not None and st.has_null_count and st.null_count == 0 for st in stats)
+        _check_nulls(lambda: pl.scan_parquet(tmp), footer.num_rows, path, conversions, spec, none=none)
     hash_soon(target)  # polars wrote it by name: its digest is read while the stage goes on
+
+
+def parse(path: Path, spec: SourceSpec, layout: CsvLayout, *,
+          conversions: list[tuple[str, str, float, float]]) -> dict[str, np.ndarray]:
+    """Parse a CSV source into memory: ``time_s`` and each converted column, as read-only arrays.
+
+    The same parse, errors and checks as :func:`stream`, for a source whose columns fit in
+    memory (:func:`in_memory_bytes`); the caller writes them to the store.
+
+    Raises
+    ------
+    IngestError
+    """
+    import polars as pl
+
+    lf, columns = _frame(spec, layout, conversions)
+    try:
+        frame = interruptibly(lambda: lf.collect())
+    except pl.exceptions.PolarsError as exc:
+        raise _diagnose(spec, layout, columns, exc) from exc
+    _check_nulls(frame.lazy, frame.height, path, conversions, spec, none=not any(frame.null_count().row(0)))
+    arrays = {}
+    for name in list(frame.columns):  # one column at a time, each let go by polars once NumPy has it
+        a = frame.drop_in_place(name).to_numpy()  # a copy when the parse came in chunks, else a view
+        a.flags.writeable = False
+        arrays[name] = a
+    return arrays
+
+
+def in_memory_bytes(path: Path, spec: SourceSpec) -> int:
+    """What a CSV source's columns take in memory, estimated from its size and the length of its first lines."""
+    with path.open("rb") as fh:
+        head = fh.read(_HEAD_BYTES)
+    lines = max(head.count(b"\n"), 1)
+    rows = path.stat().st_size * lines / max(len(head), 1)
+    return int(rows * 8 * (1 + len(spec.channels)))
 
 
 def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:
@@ -341,31 +396,26 @@ def _ends_with_newline(path: Path) -> bool:
         return fh.read(1) in (b"\n", b"\r")
 
 
-def _check_nulls(parquet: Path, csv: Path, conversions: list, spec: SourceSpec) -> None:
+def _check_nulls(scan, n: int, csv: Path, conversions: list, spec: SourceSpec, *, none: bool) -> None:
     """Empty cells and a cut-off last line come out of the parse as nulls: name the first.
 
-    The file's footer counts the rows and, per row group, each column's nulls (polars
-    writes these statistics): a file with none is not read. Otherwise, or where a count is
-    missing, the columns are scanned.
+    ``scan()`` gives the parse of ``n`` rows (a polars LazyFrame), which is looked at only when
+    ``none`` (it is known to hold no null) is false.
     """
     import polars as pl
-    import pyarrow.parquet as pq
 
-    footer = pq.read_metadata(parquet)
-    n = footer.num_rows
     if n == 0:
         raise IngestError("has a header but no data rows")
-    stats = [footer.row_group(g).column(c).statistics for g in range(footer.num_row_groups)
-             for c in range(footer.num_columns)]
-    if all(st is not None and st.has_null_count and st.null_count == 0 for st in stats):
+    if none:
         return
-    counts = pl.scan_parquet(parquet).select(pl.all().null_count()).collect().row(0, named=True)
+    frame = scan()
+    counts = frame.select(pl.all().null_count()).collect().row(0, named=True)
     if not any(counts.values()):
         return
     names = {"time_s": spec.time, **{name: raw for raw, name, _, _ in conversions}}
     for name, raw in names.items():
         if counts.get(name):
-            first = (pl.scan_parquet(parquet).with_row_index("row").filter(pl.col(name).is_null())
+            first = (frame.with_row_index("row").filter(pl.col(name).is_null())
                      .select("row").head(1).collect().item())
             last = first + 1 == n
             why = ("the file ends in the middle of a line (it looks truncated)" if last and not _ends_with_newline(csv)
