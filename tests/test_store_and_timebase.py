@@ -348,3 +348,23 @@ def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path):
             "assert o.status == 'ok', o; print('pandas' in sys.modules, 'pyarrow.compute' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False False", done.stderr
+
+
+def test_a_table_in_blocks_never_keeps_copies_beyond_the_hand_offs_budget(tmp_path, monkeypatch):
+    """The block that would take the copies past the budget is not copied: the copies so far go to
+    the file, and so does every block after them."""
+    from fieldtest.io import blocks as blocks_module
+    from fieldtest.io import tables
+    from fieldtest.io.blocks import TableWriter
+
+    blocks = _blocks_of(1000, 6)  # 16 kB per block
+    monkeypatch.setattr(tables.HELD, "budget_bytes", 40_000)
+    copied, as_read = [], blocks_module.as_read
+    monkeypatch.setattr(blocks_module, "as_read", lambda t: copied.append(t.num_rows) or as_read(t))
+    path = tmp_path / "fit" / "predicted.parquet"
+    with TableWriter(path, {}) as writer:
+        for block in blocks:
+            writer.write(block)
+    assert copied == [1000, 1000]  # 32 kB kept at most; the third block would have made it 48 kB
+    assert tables.HELD.get(path, None) is None
+    np.testing.assert_array_equal(read_table(path)[0]["D"], np.concatenate([b["D"] for b in blocks]))

@@ -136,16 +136,17 @@ class TableWriter:
         cols = {k: np.asarray(v) for k, v in columns.items()}
         self.n_rows += len(next(iter(cols.values()))) if cols else 0
         table = arrow_table(cols)
-        if self._blocks is None:
-            self._append(table)
-            return
-        self._blocks.append(as_read(table))
-        self._bytes += sum(a.nbytes for a in cols.values())
-        if self._bytes > HELD.budget_bytes:  # too long to hand on: to the file from here on
+        if self._blocks is not None:
+            self._bytes += sum(a.nbytes for a in cols.values())
+            if self._bytes <= HELD.budget_bytes:
+                self._blocks.append(as_read(table))
+                return
+            # too long to hand on: the blocks so far go to the file, and every block after them
             blocks, self._blocks = self._blocks, None
             self._open(table.schema)
             while blocks:
                 self._append(arrow_table(blocks.pop(0)))
+        self._append(table)
 
     def _open(self, schema) -> None:
         self._fh = self._stack.enter_context(atomic_file(self.path, hashed=self.hashed))
