@@ -33,14 +33,14 @@ def write_simple_run(folder: Path, fmt: str = "csv", **kwargs) -> Path:
 
 def csv_to_table(path: Path, spec, conversions: list[tuple[str, str, float, float]] | None = None) -> dict:
     """Stream a CSV source into Parquet as ingest does (layout first, then the parse) and read it back."""
-    from fieldtest.io.readers import csv
+    from fieldtest.io.readers import csv, csv_parse
     from fieldtest.io.tables import read_table
 
     if conversions is None:
         conversions = [(c.column, c.column.strip(), 1.0, 0.0) for c in spec.channels.values()]
     target = path.with_suffix(".parquet")
     layout = csv.open_csv(path, spec)
-    csv.stream(path, spec, layout, conversions=conversions, target=target, metadata={})
+    csv_parse.stream(path, spec, layout, conversions=conversions, target=target, metadata={})
     return read_table(target)[0]
 
 

@@ -3,11 +3,11 @@
 A :class:`TableReader` reads any row range of an artefact, touching only the row groups
 that hold it; a :class:`TableWriter` appends blocks as row groups and replaces the target
 atomically when it is closed without error (an interrupted stage leaves no artefact that
-looks complete). A table written in one block goes through :func:`write_table`, so it is
-also handed to the next stage in memory. A table of many blocks is handed on too while it
-fits the hand-off's budget (:data:`~fieldtest.io.tables.HELD`, 256 MB): an hour's tables do,
-a day's do not, and those are read back block by block, so the hand-off never holds what
-the block size is there to bound.
+looks complete). A table whose blocks together fit the hand-off's budget
+(:data:`~fieldtest.io.tables.HELD`, 256 MB: an hour's tables do, a day's do not) is handed to
+the next stage in memory, and its file is written when it closes (behind the stage, in the
+runner). A longer one goes to its file block by block and is read back block by block, so
+the hand-off never holds what the block size is there to bound.
 """
 
 from __future__ import annotations

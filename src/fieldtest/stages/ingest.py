@@ -17,7 +17,7 @@ from fieldtest.core.timebase import check_time_blocks
 from fieldtest.errors import FieldtestError, IngestError
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.digest import sha256_file
-from fieldtest.io.readers import Wanted, check_file, csv, read_source
+from fieldtest.io.readers import Wanted, check_file, csv, csv_parse, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
 from fieldtest.io.store import dumps_json, scratch_folder
@@ -134,9 +134,9 @@ def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memor
         steps = [(c.column, c.name, c.scale, c.offset) for c in conversions]
         try:
             if in_memory:
-                write_arrays(target, csv.parse(path, spec, layout, conversions=steps), meta)
+                write_arrays(target, csv_parse.parse(path, spec, layout, conversions=steps), meta)
             else:
-                csv.stream(path, spec, layout, conversions=steps, target=target,
+                csv_parse.stream(path, spec, layout, conversions=steps, target=target,
                            metadata={META_KEY.decode(): dumps_json(meta)})
         except IngestError as exc:
             raise exc.within(**where) from exc
@@ -161,7 +161,7 @@ def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memor
 def _csv_fits(ctx: RunContext, sources: list[str]) -> bool:
     """Whether the columns of these CSV sources together fit the hand-off between stages (estimated)."""
     try:
-        size = sum(csv.in_memory_bytes(source_path(ctx.run_dir, ctx.config.sources[s], s), ctx.config.sources[s])
+        size = sum(csv_parse.in_memory_bytes(source_path(ctx.run_dir, ctx.config.sources[s], s), ctx.config.sources[s])
                    for s in sources)
     except (OSError, FieldtestError):
         return False  # write_source names the problem

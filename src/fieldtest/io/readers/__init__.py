@@ -1,8 +1,9 @@
 """Readers for the raw formats a run.toml may name: one module per format behind one protocol.
 
 Binary formats (``parquet``, ``tdms``, ``mdf4``) are read whole by their libraries through
-:func:`read_source`; CSV and text exports are streamed into Parquet by
-:mod:`fieldtest.io.readers.csv`, so memory stays bounded on long logs. Every failure is an
+:func:`read_source`; CSV and text exports have their layout read by
+:mod:`fieldtest.io.readers.csv` and are parsed by :mod:`fieldtest.io.readers.csv_parse`
+(streamed into Parquet, so memory stays bounded on long logs). Every failure is an
 :class:`~fieldtest.errors.IngestError` that names the file and, where it applies, the
 column, the value and the run.toml key that would fix it.
 """
@@ -37,7 +38,8 @@ def read_source(path: Path, spec: SourceSpec, wanted: list[Wanted], *, source: s
         library exception.
     """
     if spec.format not in READERS:
-        raise ValueError(f"read_source reads {sorted(READERS)}; {spec.format} is streamed (fieldtest.io.readers.csv)")
+        raise ValueError(f"read_source reads {sorted(READERS)}; {spec.format} is parsed by "
+                         "fieldtest.io.readers.csv_parse")
     check_file(path, source=source)
     where = {"file": str(path), "source": source}
     try:

@@ -1,12 +1,9 @@
-"""CSV and text exports (catman, Dewesoft, DIAdem, imc, loggers' own): streamed into Parquet.
+"""CSV and text exports (catman, Dewesoft, DIAdem, imc, loggers' own): their layout.
 
 The layout is read first (:func:`open_csv`): metadata lines, the header, an optional units
-row, the first data row and the kind of its time cell. Then :func:`stream` parses the file in
-one pass of bounded memory straight into the ingest Parquet file, or, for logs whose columns
-fit the hand-off between stages, :func:`parse` parses it into memory (the same parse, errors
-and checks), and the store writes the table behind the stage. ``skip_rows`` counts
-physical lines before the header, whatever they start with; comment lines elsewhere are
-dropped, and so are blank lines.
+row, the first data row and the kind of its time cell. Then :mod:`~fieldtest.io.readers.csv_parse`
+parses the file. ``skip_rows`` counts physical lines before the header, whatever they start
+with; comment lines elsewhere are dropped, and so are blank lines.
 """
 
 from __future__ import annotations
@@ -18,8 +15,6 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from fieldtest.errors import IngestError
 from fieldtest.io.readers.base import (
     EPOCH_MIN_S,
@@ -27,7 +22,6 @@ from fieldtest.io.readers.base import (
     check_file,
     epoch,
     first_line,
-    interruptibly,
     missing_column,
 )
 from fieldtest.io.runconfig import SourceSpec
@@ -35,7 +29,7 @@ from fieldtest.io.runconfig import SourceSpec
 #: A number as text exports write one (either decimal mark); ``fieldtest init`` sniffs with these too.
 NUMBER = re.compile(r"^[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?$")
 _INTEGER = re.compile(r"^[+-]?\d+$")
-_DECIMAL_COMMA = re.compile(r"^[+-]?\d*,\d+([eE][+-]?\d+)?$")
+DECIMAL_COMMA = re.compile(r"^[+-]?\d*,\d+([eE][+-]?\d+)?$")
 DELIMITERS = (",", ";", "\t", "|")
 
 
@@ -56,7 +50,7 @@ class CsvLayout:
             self.source.seek(0)
 
 
-def _options(spec: SourceSpec) -> dict:
+def polars_options(spec: SourceSpec) -> dict:
     return {
         "separator": spec.delimiter,
         "skip_lines": spec.skip_rows,
@@ -101,7 +95,7 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
 
     check_file(path, source=None)
     with path.open("rb") as fh:
-        head = fh.read(_HEAD_BYTES)
+        head = fh.read(HEAD_BYTES)
     encoding = _encoding(spec, head)
     try:
         text = head.decode(encoding, errors="replace")
@@ -112,7 +106,7 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
                           hint="Is 'format' right? A UTF-16 export needs encoding = 'utf-16'.")
     lines = text.lstrip("\ufeff").splitlines()
     source = _transcoded(path, encoding)
-    options = {**_options(spec), "encoding": "utf8-lossy"}
+    options = {**polars_options(spec), "encoding": "utf8-lossy"}
     try:
         head_rows = _head_rows(head, source, spec, options)
     except pl.exceptions.NoDataError as exc:
@@ -138,12 +132,12 @@ def open_csv(path: Path, spec: SourceSpec) -> CsvLayout:
     cell = head_rows[layout.names[stripped.index(spec.time.strip())]][spec.units_row]
     layout.first_time = (cell or "").strip()
     layout.time_kind = _time_kind(layout.first_time, spec)
-    _, layout.start = _time_expr(spec, layout)
+    _, layout.start = time_expression(spec, layout)
     return layout
 
 
 #: Bytes of a CSV file's head read for its layout: metadata lines, header, units row, first rows.
-_HEAD_BYTES = 65536
+HEAD_BYTES = 65536
 
 
 def _head_rows(head: bytes, source: Path | io.BytesIO, spec: SourceSpec, options: dict):
@@ -158,7 +152,7 @@ def _head_rows(head: bytes, source: Path | io.BytesIO, spec: SourceSpec, options
 
     rows = 1 + spec.units_row
     if isinstance(source, Path):
-        cut = head if len(head) < _HEAD_BYTES else head[: head.rfind(b"\n") + 1]  # a short file is all head
+        cut = head if len(head) < HEAD_BYTES else head[: head.rfind(b"\n") + 1]  # a short file is all head
         try:
             got = pl.read_csv(io.BytesIO(cut), n_rows=rows, infer_schema=False, **options)
             if got.height == rows:
@@ -212,7 +206,7 @@ def _time_kind(cell: str, spec: SourceSpec) -> str:
     if spec.time_format:
         return "datetime-aware" if "%z" in spec.time_format else "datetime"
     if NUMBER.match(cell):
-        if spec.decimal == "." and _DECIMAL_COMMA.match(cell):
+        if spec.decimal == "." and DECIMAL_COMMA.match(cell):
             raise IngestError(f"has a decimal comma in its first time cell {cell!r}", column=spec.time,
                               hint="Set decimal = ','.")
         return "int" if _INTEGER.match(cell) and spec.time_unit != "s" else "float"
@@ -225,7 +219,7 @@ def _time_kind(cell: str, spec: SourceSpec) -> str:
     return "datetime" if stamp.tzinfo is None else "datetime-aware"
 
 
-def _stamps(col, spec: SourceSpec, kind: str, *, strict: bool = True):
+def parsed_stamps(col, spec: SourceSpec, kind: str, *, strict: bool = True):
     """The polars expression parsing date-time cells (``time_format`` in Python's strftime spelling)."""
 
     fmt = spec.time_format
@@ -241,14 +235,14 @@ def _stamps(col, spec: SourceSpec, kind: str, *, strict: bool = True):
 
 
 
-def _time_expr(spec: SourceSpec, layout: CsvLayout):
+def time_expression(spec: SourceSpec, layout: CsvLayout):
     """The polars expression that turns the time column into seconds, and the source's start stamp."""
     import polars as pl
 
     col = pl.col(spec.time.strip())
     factor = TIME_UNITS[spec.time_unit]
     if layout.time_kind.startswith("datetime"):
-        stamps = _stamps(col, spec, layout.time_kind)
+        stamps = parsed_stamps(col, spec, layout.time_kind)
         try:
             first = pl.DataFrame({spec.time.strip(): [layout.first_time]}).select(stamps).item()
         except pl.exceptions.PolarsError as exc:
@@ -267,157 +261,3 @@ def _time_expr(spec: SourceSpec, layout: CsvLayout):
     if t0 * factor >= EPOCH_MIN_S:
         return col * factor - t0 * factor, epoch(t0, spec.time_unit, column=spec.time)
     return (col * factor if factor != 1.0 else col), None
-
-
-def _frame(spec: SourceSpec, layout: CsvLayout, conversions: list[tuple[str, str, float, float]]):
-    """The parse as a polars LazyFrame (``time_s``, then the converted columns), and the raw columns it reads."""
-    import polars as pl
-
-    stripped = {n.strip(): n for n in layout.names}
-    time_name = spec.time.strip()
-    columns = list(dict.fromkeys([time_name, *(c[0].strip() for c in conversions)]))
-    schema = {c: pl.Float64 for c in columns}
-    schema[time_name] = {"int": pl.Int64, "float": pl.Float64}.get(layout.time_kind, pl.String)
-    time_expr, _ = _time_expr(spec, layout)
-    layout.reset()
-    lf = pl.scan_csv(layout.source, schema_overrides=schema, infer_schema=False,
-                     new_columns=list(stripped), skip_rows_after_header=int(spec.units_row), **_options(spec))
-    lf = (lf.filter(~pl.all_horizontal([pl.col(c).is_null() for c in columns]))  # blank lines
-          .select(time_expr.alias("time_s"),
-                  *[(pl.col(raw.strip()) * scale + offset).alias(name) for raw, name, scale, offset in conversions]))
-    return lf, columns
-
-
-def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list[tuple[str, str, float, float]],
-           target: Path, metadata: dict[str, str]) -> None:
-    """Parse a CSV source straight into a Parquet file, in a streaming pass of bounded memory.
-
-    ``conversions`` lists ``(raw column, output name, scale, offset)``; the time column
-    is written as ``time_s``. The file appears at ``target`` only when the whole parse
-    succeeded (written beside it, then renamed). A failed streaming parse is diagnosed by a
-    second, slower pass that names the cell.
-
-    Raises
-    ------
-    IngestError
-    """
-    import polars as pl
-    import pyarrow.parquet as pq
-
-    from fieldtest.io.digest import hash_soon
-    from fieldtest.io.store import atomic_path
-
-    lf, columns = _frame(spec, layout, conversions)
-    with atomic_path(target) as tmp:
-        try:
-            interruptibly(lambda: lf.sink_parquet(tmp, compression="lz4", metadata=metadata))
-        except pl.exceptions.PolarsError as exc:
-            raise _diagnose(spec, layout, columns, exc) from exc
-        # the file's footer counts the rows and, per row group, each column's nulls (polars writes
-        # these statistics): a file with none is not read again
-        footer = pq.read_metadata(tmp)
-        stats = [footer.row_group(g).column(c).statistics for g in range(footer.num_row_groups)
-                 for c in range(footer.num_columns)]
-        none = all(st is not None and st.has_null_count and st.null_count == 0 for st in stats)
-        _check_nulls(lambda: pl.scan_parquet(tmp), footer.num_rows, path, conversions, spec, none=none)
-    hash_soon(target)  # polars wrote it by name: its digest is read while the stage goes on
-
-
-def parse(path: Path, spec: SourceSpec, layout: CsvLayout, *,
-          conversions: list[tuple[str, str, float, float]]) -> dict[str, np.ndarray]:
-    """Parse a CSV source into memory: ``time_s`` and each converted column, as read-only arrays.
-
-    The same parse, errors and checks as :func:`stream`, for a source whose columns fit in
-    memory (:func:`in_memory_bytes`); the caller writes them to the store.
-
-    Raises
-    ------
-    IngestError
-    """
-    import polars as pl
-
-    lf, columns = _frame(spec, layout, conversions)
-    try:
-        frame = interruptibly(lambda: lf.collect())
-    except pl.exceptions.PolarsError as exc:
-        raise _diagnose(spec, layout, columns, exc) from exc
-    _check_nulls(frame.lazy, frame.height, path, conversions, spec, none=not any(frame.null_count().row(0)))
-    arrays = {}
-    for name in list(frame.columns):  # one column at a time, each let go by polars once NumPy has it
-        a = frame.drop_in_place(name).to_numpy()  # a copy when the parse came in chunks, else a view
-        a.flags.writeable = False
-        arrays[name] = a
-    return arrays
-
-
-def in_memory_bytes(path: Path, spec: SourceSpec) -> int:
-    """What a CSV source's columns take in memory, estimated from its size and the length of its first lines."""
-    with path.open("rb") as fh:
-        head = fh.read(_HEAD_BYTES)
-    lines = max(head.count(b"\n"), 1)
-    rows = path.stat().st_size * lines / max(len(head), 1)
-    return int(rows * 8 * (1 + len(spec.channels)))
-
-
-def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:
-    """The fast parse failed: find the first cell that is not a number (or not a date-time), to name it."""
-    import polars as pl
-
-    layout.reset()
-    try:
-        text = pl.read_csv(layout.source, infer_schema=False, truncate_ragged_lines=True,
-                           new_columns=[n.strip() for n in layout.names],
-                           skip_rows_after_header=int(spec.units_row), **_options(spec)).select(columns)
-    except pl.exceptions.PolarsError:
-        return IngestError(f"cannot be parsed as CSV: {first_line(exc)}")
-    for column in columns:
-        cells = text[column].str.strip_chars()
-        if column == spec.time.strip() and layout.time_kind.startswith("datetime"):
-            parsed = text.select(_stamps(pl.col(column), spec, layout.time_kind, strict=False)).to_series()
-            what, hint = "a date-time", "Check time_format."
-        else:
-            parsed = (cells.str.replace(",", ".", literal=True) if spec.decimal == "," else cells).cast(
-                pl.Int64 if column == spec.time.strip() and layout.time_kind == "int" else pl.Float64, strict=False)
-            what, hint = "a number", None
-        bad = parsed.is_null() & cells.is_not_null()
-        if bad.any():
-            row = int(bad.arg_max())
-            value = text[column][row]
-            if what == "a number" and spec.decimal == "." and _DECIMAL_COMMA.match(value.strip()):
-                hint = "Set decimal = ','."
-            return IngestError(f"has a cell that is not {what} at data row {row + 1}: {value!r}",
-                               column=column, row=row + 1, value=value, hint=hint)
-    return IngestError(f"cannot be parsed as CSV: {first_line(exc)}")
-
-
-def _ends_with_newline(path: Path) -> bool:
-    with path.open("rb") as fh:
-        fh.seek(-1, 2)
-        return fh.read(1) in (b"\n", b"\r")
-
-
-def _check_nulls(scan, n: int, csv: Path, conversions: list, spec: SourceSpec, *, none: bool) -> None:
-    """Empty cells and a cut-off last line come out of the parse as nulls: name the first.
-
-    ``scan()`` gives the parse of ``n`` rows (a polars LazyFrame), which is looked at only when
-    ``none`` (it is known to hold no null) is false.
-    """
-    import polars as pl
-
-    if n == 0:
-        raise IngestError("has a header but no data rows")
-    if none:
-        return
-    frame = scan()
-    counts = frame.select(pl.all().null_count()).collect().row(0, named=True)
-    if not any(counts.values()):
-        return
-    names = {"time_s": spec.time, **{name: raw for raw, name, _, _ in conversions}}
-    for name, raw in names.items():
-        if counts.get(name):
-            first = (frame.with_row_index("row").filter(pl.col(name).is_null())
-                     .select("row").head(1).collect().item())
-            last = first + 1 == n
-            why = ("the file ends in the middle of a line (it looks truncated)" if last and not _ends_with_newline(csv)
-                   else "the cell is empty")
-            raise IngestError(f"has no value at data row {first + 1}: {why}", column=raw, row=first + 1)
