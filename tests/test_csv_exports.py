@@ -50,6 +50,27 @@ def test_skip_rows_counts_comment_lines_too(tmp_path):
     _check(tables)
 
 
+@pytest.mark.parametrize("where", ["nowhere", "a metadata line", "a data line"])
+def test_the_comment_character_is_looked_for_only_in_a_file_that_holds_it(tmp_path, monkeypatch, where):
+    """polars checks every line for the comment character, which slows its parse: a file that
+    holds the character nowhere is parsed without that check, with the same numbers."""
+    import polars as pl
+
+    seen, scan = [], pl.scan_csv
+    monkeypatch.setattr(pl, "scan_csv", lambda *a, **kw: seen.append(kw.get("comment_prefix")) or scan(*a, **kw))
+    run = tmp_path / "R"
+    run.mkdir()
+    meta = "# Messung R01" if where == "a metadata line" else "Messung R01"
+    lines = [meta, "time_s,roll_deg,lateral_mm", *_rows()]
+    if where == "a data line":
+        lines.insert(100, "# pause")  # dropped as the comment it is
+    (run / "posture.csv").write_text("\n".join(lines) + "\n")
+    outcome, tables = ingest(write_run(run, _posture(skip_rows=1)), tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    _check(tables)
+    assert seen and set(seen) == ({None} if where == "nowhere" else {"#"})
+
+
 def test_catman_style_units_row_gives_the_units(tmp_path):
     run = tmp_path / "R"
     run.mkdir()
