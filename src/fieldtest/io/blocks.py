@@ -26,7 +26,15 @@ from fieldtest.errors import StageError
 from fieldtest.io import behind
 from fieldtest.io.arrow import arrow_table, column_array
 from fieldtest.io.store import atomic_file, dumps_json
-from fieldtest.io.tables import HELD, META_KEY, ROW_GROUP, as_read, parquet_writer, read_table_meta, write_arrays
+from fieldtest.io.tables import (
+    HELD,
+    ROW_GROUP,
+    as_read,
+    close_table,
+    parquet_writer,
+    read_table_meta,
+    write_arrays,
+)
 from fieldtest.io.worker_thread import WorkerThread
 
 #: The thread for the fsyncs of tables still being written (it waits on the disk, not the CPU).
@@ -155,9 +163,9 @@ class TableWriter:
 
     def _append(self, table) -> None:
         self._writer.write_table(table, row_group_size=ROW_GROUP)
-        self._write_behind()
+        self._fsync_behind()
 
-    def _write_behind(self) -> None:
+    def _fsync_behind(self) -> None:
         """Start putting the blocks written so far on the disk, on the fsync thread, while the stage goes on.
 
         The fsync with which :func:`~fieldtest.io.store.atomic_file` closes the table (its
@@ -171,7 +179,7 @@ class TableWriter:
         self._fh.flush()
         self._flushing = _DISK.submit(os.fsync, self._fh.fileno())
 
-    def _settled(self) -> None:
+    def _fsynced(self) -> None:
         """Wait for the fsync under way (the file must not close under it); raise its error."""
         flushing, self._flushing = self._flushing, None
         if flushing is not None:
@@ -181,7 +189,7 @@ class TableWriter:
         if exc_type is not None:
             self._blocks = None
             with contextlib.suppress(OSError):
-                self._settled()
+                self._fsynced()
             if self._writer is not None:
                 self._writer.close()
             self._stack.__exit__(exc_type, exc, tb)  # atomic_file sees the error: it removes the temporary file
@@ -190,19 +198,21 @@ class TableWriter:
             self._write_held(self._blocks)
             return
         with self._stack:
-            self._writer.add_key_value_metadata({META_KEY.decode(): dumps_json(self.meta)})
-            self._writer.close()
-            self._settled()  # before atomic_file's own fsync, and before it closes the file
+            close_table(self._writer, dumps_json(self.meta))
+            self._fsynced()  # before atomic_file's own fsync, and before it closes the file
 
     def _write_held(self, blocks: list[dict[str, np.ndarray]]) -> None:
         """The table of the blocks kept: one table in memory, its file written with the same row groups."""
         self._blocks = None
-        starts = np.cumsum([0] + [len(next(iter(b.values()))) for b in blocks]).tolist() if blocks else None
+        if not blocks:  # no rows were written: a table of no columns
+            write_arrays(self.path, {}, self.meta, hashed=self.hashed)
+            return
+        starts = np.cumsum([0] + [len(next(iter(b.values()))) for b in blocks]).tolist()
         arrays = {}
-        for name in list(blocks[0]) if blocks else []:
+        for name in list(blocks[0]):
             arrays[name] = blocks[0].pop(name) if len(blocks) == 1 else np.concatenate([b.pop(name) for b in blocks])
             arrays[name].flags.writeable = False
         write_arrays(self.path, arrays, self.meta, hashed=self.hashed, blocks=starts)
 
 
-__all__ = ["ROW_GROUP", "TableReader", "TableWriter"]
+__all__ = ["TableReader", "TableWriter"]

@@ -146,8 +146,7 @@ def write_arrays(path: Path, arrays: dict[str, np.ndarray], meta: Mapping[str, A
             writer = parquet_writer(fh, table.schema)
             for a, b in itertools.pairwise(bounds):
                 writer.write_table(table.slice(a, b - a), row_group_size=ROW_GROUP)
-            writer.add_key_value_metadata({META_KEY.decode(): meta_json})
-            writer.close()
+            close_table(writer, meta_json)
 
     if not (hashed and behind.active()):
         write()
@@ -164,12 +163,18 @@ def write_arrays(path: Path, arrays: dict[str, np.ndarray], meta: Mapping[str, A
 
 def parquet_writer(fh: BinaryIO, schema):
     """The Parquet writer of every table: blocks go in with ``write_table(block, row_group_size=ROW_GROUP)``,
-    the fieldtest metadata with ``add_key_value_metadata`` before it closes."""
+    and :func:`close_table` ends it."""
     import pyarrow.parquet as pq
 
     # lz4 and no dictionary pages: intermediate artefacts are written and read once per
     # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x)
     return pq.ParquetWriter(fh, schema, compression="lz4", use_dictionary=False)
+
+
+def close_table(writer, meta_json: str) -> None:
+    """Put the fieldtest metadata into the footer of a :func:`parquet_writer`'s table, and close it."""
+    writer.add_key_value_metadata({META_KEY.decode(): meta_json})
+    writer.close()
 
 
 def remove_table(path: Path) -> None:
@@ -247,6 +252,7 @@ __all__ = [
     "META_KEY",
     "ROW_GROUP",
     "as_read",
+    "close_table",
     "hold",
     "parquet_writer",
     "read_table",

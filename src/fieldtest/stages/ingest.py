@@ -137,7 +137,7 @@ def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memor
                 write_arrays(target, csv_parse.parse(path, spec, layout, conversions=steps), meta)
             else:
                 csv_parse.stream(path, spec, layout, conversions=steps, target=target,
-                           metadata={META_KEY.decode(): dumps_json(meta)})
+                                 metadata={META_KEY.decode(): dumps_json(meta)})
         except IngestError as exc:
             raise exc.within(**where) from exc
         dtypes = {}
