@@ -313,13 +313,14 @@ def test_a_gate_says_go_or_give_up_once_the_parent_has_decided():
 @pytest.fixture
 def user_threads(monkeypatch):
     """None of the thread-pool variables set, but the user's own MKL_NUM_THREADS=3; gives the
-    variables a worker must see for a number of threads."""
+    variables a worker must see for a number of threads (OpenBLAS always at one)."""
     from fieldtest.runner import pool
 
     for name in pool.THREAD_VARIABLES:
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "3")
-    return lambda threads: {**dict.fromkeys(pool.THREAD_VARIABLES, str(threads)), "MKL_NUM_THREADS": "3"}
+    return lambda threads: {**dict.fromkeys(pool.THREAD_VARIABLES, str(threads)), "OPENBLAS_NUM_THREADS": "1",
+                            "MKL_NUM_THREADS": "3"}
 
 
 @POOLS
@@ -340,7 +341,7 @@ def test_pool_workers_size_their_libraries_thread_pools_to_their_cores(user_thre
         close()
     assert seen["env"] == user_threads(threads)
     assert (seen["polars"], seen["arrow"]) == (threads, threads)
-    assert seen["openblas"] in (threads, None)  # None: no OpenBLAS found to ask
+    assert seen["openblas"] == [1]  # NumPy's OpenBLAS: no thread to spin beside the run's work
     assert dict(os.environ) == before
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fieldtest.report.build import build_campaign_report
+from fieldtest.runner.blas import one_blas_thread
 from fieldtest.runner.lock import RunLock, fingerprint, why_run
 from fieldtest.stages.campaign import CAMPAIGN_FILE, COEFFICIENTS_FILE, aggregate
 from fieldtest.stages.params import Params
@@ -42,8 +43,9 @@ def finish_campaign(out: Path, run_ids: list[str], *, params: Params, force: boo
             current[name] = fingerprint(out / name, old)
     if not force and why_run(entry, version=VERSION, params=settings, inputs=inputs, outputs=current) is None:
         return False
-    aggregate(out, run_ids)
-    build_campaign_report(out, pdf=params.report.pdf)
+    with one_blas_thread():
+        aggregate(out, run_ids)
+        build_campaign_report(out, pdf=params.report.pdf)
     outputs = {name: fingerprint(out / name) for name in OUTPUTS if (out / name).is_file()}
     lock.record("campaign", version=VERSION, params=settings, inputs=inputs, input_prints={}, outputs=outputs,
                 seconds=0.0)

@@ -12,10 +12,11 @@ the forkserver outlives it, held open by its own children; not worth that. Tried
 because its one import runs on one core while the other waits.)
 
 Each worker's libraries size their thread pools to the cores the worker has to itself
-(``cores // jobs``, the ``threads`` a run gets): OpenBLAS, OpenMP, Arrow and polars would
-otherwise each start one thread per core in every worker, and two workers on two cores
-would run four busy threads and slow each other down. Their environment variables
-(:data:`THREAD_VARIABLES`) are set for the worker as it starts; one the user has set is kept.
+(``cores // jobs``, the ``threads`` a run gets): OpenMP, Arrow and polars would otherwise
+each start one thread per core in every worker, and two workers on two cores would run four
+busy threads and slow each other down. OpenBLAS gets one thread whatever the cores
+(:mod:`fieldtest.runner.blas`). Their environment variables (:data:`THREAD_VARIABLES`) are
+set for the worker as it starts; one the user has set is kept.
 (Dask's workers set the BLAS and OpenMP ones to 1 themselves; a local Dask cluster gets
 polars' too.)
 
@@ -39,6 +40,7 @@ from collections.abc import Iterator
 from multiprocessing.context import SpawnContext, SpawnProcess
 
 from fieldtest.errors import ConfigError
+from fieldtest.runner.blas import BLAS_VARIABLES
 from fieldtest.runner.quick_exit import quick_exit
 
 #: The variables that size the thread pools of a worker's libraries: OpenMP (and Arrow's CPU
@@ -47,8 +49,10 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
 
 
 def _thread_environment(threads: int) -> dict[str, str]:
-    """:data:`THREAD_VARIABLES` at ``threads``, but for those the user has set."""
-    return {name: str(threads) for name in THREAD_VARIABLES if name not in os.environ}
+    """:data:`THREAD_VARIABLES` at ``threads`` (BLAS at 1, :mod:`fieldtest.runner.blas`), but for those the
+    user has set."""
+    return {name: str(1 if name in BLAS_VARIABLES else threads) for name in THREAD_VARIABLES
+            if name not in os.environ}
 
 
 @contextlib.contextmanager

@@ -22,6 +22,7 @@ from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
 from fieldtest.io.tables import HELD
 from fieldtest.io.vehicles import search_path
 from fieldtest.runner import registry
+from fieldtest.runner.blas import one_blas_thread
 from fieldtest.runner.lock import RunLock, digests, fingerprint, prefetch, why_run
 from fieldtest.stages.base import RunContext, Stage
 from fieldtest.stages.params import Params, PredictPipelineParams
@@ -301,7 +302,7 @@ def process_run(
     # The stage that ran last, while its tables are still being written behind it: the next
     # stage runs meanwhile when its lock record cannot hold anyway (it has none, or it is forced).
     behind_us: _Ran | None = None
-    with writing_behind():
+    with writing_behind(), one_blas_thread():  # the libraries are loaded: _stages imported them
         for i, stage in enumerate(pipeline):
             entry = lock.entry(stage.name)
             forced = force or i >= forced_from
