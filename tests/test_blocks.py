@@ -350,8 +350,8 @@ def test_the_fit_in_chunks_is_statsmodels_ols_with_newey_west():
 
 def test_a_run_on_two_threads_gives_the_very_tables_and_results_of_one(tmp_path, monkeypatch):
     """Filter and sync's lag low-pass several columns at once when the run has cores to itself
-    (and its blocks are long); the order of the results and every number stay those of one
-    column at a time."""
+    (and its blocks are long), one core fewer than it has (the writer thread takes one); the
+    order of the results and every number stay those of one column at a time."""
     from synth import write_simple_run
 
     from fieldtest.runner.run import process_run
@@ -359,11 +359,15 @@ def test_a_run_on_two_threads_gives_the_very_tables_and_results_of_one(tmp_path,
     from fieldtest.stages.params import Params, ReportParams
 
     monkeypatch.setattr(blocked, "THREADED_ROWS", 0)  # a one-minute run's blocks are threaded too
+    used = []
+    real = blocked.column_threads
+    monkeypatch.setattr(blocked, "column_threads", lambda threads: (used.append(threads), real(threads))[1])
     run = write_simple_run(tmp_path / "raw" / "R1", duration_s=60.0)
     params = Params(report=ReportParams(pdf=False))
-    for threads in (1, 2):
-        assert process_run(run, tmp_path / f"t{threads}", params=params, threads=threads).ok
-    one, two = tmp_path / "t1" / "R1", tmp_path / "t2" / "R1"
+    for cores in (1, 3):
+        assert process_run(run, tmp_path / f"c{cores}", params=params, threads=cores).ok
+    assert sorted(set(used)) == [1, 2]  # three cores: two column threads, and the writer's
+    one, two = tmp_path / "c1" / "R1", tmp_path / "c3" / "R1"
     tables = sorted(p.relative_to(one) for p in one.glob("*/*.parquet"))
     assert len(tables) >= 6
     for table in tables:

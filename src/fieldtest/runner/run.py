@@ -217,7 +217,8 @@ def process_run(
 
     A stage whose lock record still holds is skipped, unless ``force`` or it comes at or
     after ``force_from``. ``params`` has one section per stage, named after it. ``threads``:
-    how many columns a stage may work on at once (the cores the run has to itself). With
+    the cores the run has to itself; a stage works on that many independent columns at once, but
+    one: the writer thread that writes the tables behind the stages takes a core too. With
     ``keep_tables`` the tables the stages handed each other stay in memory after the run, for a
     campaign step that follows in this process; the caller then forgets them
     (``HELD.forget``). Never raises for a problem with the run: it goes into results.json and
@@ -243,7 +244,7 @@ def process_run(
     pipeline = _stages(pipeline)  # once the raw files are being hashed
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
                      vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
-                     memory_mb=params.pipeline.memory_mb, threads=threads)
+                     memory_mb=params.pipeline.memory_mb, threads=max(1, threads - 1))
     if config.vehicle:  # a vehicle that is named but not found fails the run before any work
         try:
             run_vehicle(ctx)
