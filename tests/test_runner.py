@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -374,3 +375,22 @@ def test_local_dask_cluster_gives_the_same_numbers(campaign, tmp_path):
         b = json.loads((dask / rid / "results.json").read_text())
         for key in ("sync", "spectra", "fits", "peaks", "safety", "analytic"):
             assert a[key] == b[key], (rid, key)
+
+
+def test_the_command_freezes_what_the_stage_imports_made_and_leaves_a_library_users_process_alone(tmp_path):
+    """fieldtest's own process moves the objects its stage imports made out of the garbage
+    collector's way (gc.freeze); a process that calls process_run, a notebook, keeps its own."""
+    run = write_simple_run(tmp_path / "raw" / "R1", duration_s=20.0)
+    probe = "import atexit, gc, sys\natexit.register(lambda: print('frozen', gc.get_freeze_count(), file=sys.stderr))\n"
+    command = probe + ("from fieldtest.cli.main import main\n"
+                       f"sys.argv = ['fieldtest', 'run', {str(run.parent)!r}, '--out', {str(tmp_path / 'a')!r}, "
+                       f"{NO_PDF[0]!r}, {NO_PDF[1]!r}]\nmain()\n")
+    library = probe + ("from pathlib import Path\nfrom fieldtest.runner.run import process_run\n"
+                       f"assert process_run(Path({str(run)!r}), Path({str(tmp_path / 'b')!r})).ok\n")
+    frozen = {}
+    for name, code in (("command", command), ("library", library)):
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        frozen[name] = int(re.search(r"frozen (\d+)", done.stderr).group(1))
+    assert frozen["command"] > 10_000  # the modules, classes and functions of scipy, polars, pint...
+    assert frozen["library"] == 0

@@ -239,9 +239,13 @@ def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...]
 
 def main() -> None:
     """Console-script entry point: the command, then a quick exit (no teardown of the loaded
-    libraries, about a second; see :mod:`fieldtest.runner.quick_exit`)."""
+    libraries, about a second; see :mod:`fieldtest.runner.quick_exit`). The process is the
+    command's own, so what the stage imports make is frozen for the garbage collector
+    (:func:`fieldtest.runner.registry.freeze_after_load`)."""
+    from fieldtest.runner import registry
     from fieldtest.runner.quick_exit import quick_exit
 
+    registry.freeze_after_load()
     try:
         cli(prog_name="fieldtest")
     except SystemExit as exc:

@@ -40,6 +40,7 @@ from collections.abc import Iterator
 from multiprocessing.context import SpawnContext, SpawnProcess
 
 from fieldtest.errors import ConfigError
+from fieldtest.runner import registry
 from fieldtest.runner.blas import BLAS_VARIABLES
 from fieldtest.runner.quick_exit import quick_exit
 
@@ -190,6 +191,7 @@ def _start_worker(parent_pid: int, gate: Gate | None) -> None:
 
     global _GATE
     _GATE = gate
+    registry.freeze_after_load()  # a worker is fieldtest's own process
 
     def watch() -> None:
         while os.getppid() == parent_pid:

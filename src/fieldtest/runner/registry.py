@@ -4,10 +4,17 @@ The stage modules import scipy, matplotlib, polars and pint. They are imported w
 ``STAGES`` or ``PREDICT_STAGES`` is first used, not with this module, so a process that
 only hands its runs to a pool of workers (``--jobs N``) never pays for those imports:
 its workers do, once each.
+
+In fieldtest's own processes (the command, its pool workers: :func:`freeze_after_load`),
+the objects those imports made are then frozen (:func:`gc.freeze`): modules, classes,
+functions and the libraries' tables, which live as long as the process anyway. The garbage
+collector's full collections no longer go through them: the four of the one-hour run took
+0.41-0.65 s, and 0.12-0.23 s with the freeze. A notebook's session is never frozen.
 """
 
 from __future__ import annotations
 
+import gc
 import importlib
 from typing import TYPE_CHECKING
 
@@ -31,11 +38,24 @@ def _load(names: tuple[str, ...]) -> tuple[Stage, ...]:
     return stages
 
 
+_freeze = False
+
+
+def freeze_after_load() -> None:
+    """In a process of fieldtest's own: freeze what the stage imports made once they are loaded (now, if they are)."""
+    global _freeze
+    _freeze = True
+    if "STAGES" in globals() or "PREDICT_STAGES" in globals():
+        gc.freeze()
+
+
 def __getattr__(name: str):
     """``STAGES`` and ``PREDICT_STAGES``, imported on first use (PEP 562)."""
     names = {"STAGES": STAGE_NAMES, "PREDICT_STAGES": PREDICT_STAGE_NAMES}.get(name)
     if names is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     value = globals()[name] = _load(names)
+    if _freeze:
+        gc.freeze()
     return value
 
