@@ -279,6 +279,41 @@ def test_a_grid_too_long_to_hold_goes_through_a_temporary_table_to_the_same_alig
     assert sorted(p.name for p in spilled.iterdir()) == sorted(p.name for p in held.iterdir())  # no grid left
 
 
+@pytest.mark.parametrize("handed_over", [False, True])
+def test_a_held_table_is_read_as_views_and_a_handed_over_block_is_kept_without_a_copy(tmp_path, handed_over):
+    """Row ranges of a table held in memory are read-only views of it; a block handed over to
+    the writer is held as it is (read-only), any other block as a copy; the file is the same."""
+    from fieldtest.io.tables import HELD
+
+    t = np.arange(1000) / FS
+    block = {"time_s": t.copy(), "x": np.sin(t)}
+    path = tmp_path / f"handed_{handed_over}.parquet"
+    try:
+        with TableWriter(path, {"what": "test"}) as writer:
+            writer.write(block, handed_over=handed_over)
+        reader = TableReader(path)
+        whole = reader.read(["x"])["x"]
+        assert np.shares_memory(whole, block["x"]) is handed_over
+        assert block["x"].flags.writeable is not handed_over  # the caller's own arrays stay its own
+        part = reader.read(["x"], 100, 700)["x"]
+        assert np.shares_memory(part, whole) and not part.flags.writeable
+        np.testing.assert_array_equal(part, np.sin(t[100:700]))
+        HELD.forget(tmp_path)  # from the file now: the same numbers
+        arrays, meta = read_table(path)
+        np.testing.assert_array_equal(arrays["x"], np.sin(t))
+        assert meta["what"] == "test"
+    finally:
+        HELD.forget(tmp_path)
+
+
+def test_channel_checks_take_the_extremes_of_the_finite_samples_only():
+    x = np.linspace(-2.0, 3.0, 5000)  # lateral in m: 3 m is implausible, and is the largest finite sample
+    x[[10, 4000]] = [np.nan, np.inf]  # an inf would be the maximum, and a NaN would poison min() and max()
+    problems, implausible = channel_problems_blocks("lateral", _chunks(x, 1024), unit_label="m")
+    assert problems == [] and len(implausible) == 1
+    assert implausible[0].startswith("lateral reaches 3 in internal units")
+
+
 def test_predict_in_small_blocks_gives_the_whole_records_prediction(sim_campaign, tmp_path):
     from fieldtest.runner.campaign_runs import predict_campaign
 

@@ -46,10 +46,12 @@ def channel_problems_blocks(signal: str, blocks: Callable[[], Iterable[np.ndarra
     size = n_finite = 0
     lo, hi = np.inf, -np.inf
     for x in blocks():
-        finite = x[np.isfinite(x)]
+        ok = np.isfinite(x)
+        n = int(np.count_nonzero(ok))
+        finite = x if n == x.size else x[ok]  # no copy of a block without NaN or inf, the usual one
         size += x.size
-        n_finite += finite.size
-        if finite.size:
+        n_finite += n
+        if n:
             lo, hi = min(lo, float(finite.min())), max(hi, float(finite.max()))
     if n_finite < 2:
         return [], []
