@@ -279,22 +279,17 @@ def test_a_grid_too_long_to_hold_goes_through_a_temporary_table_to_the_same_alig
     assert sorted(p.name for p in spilled.iterdir()) == sorted(p.name for p in held.iterdir())  # no grid left
 
 
-@pytest.mark.parametrize("handed_over", [False, True])
-def test_a_held_table_is_read_as_views_and_a_handed_over_block_is_kept_without_a_copy(tmp_path, handed_over):
-    """Row ranges of a table held in memory are read-only views of it; a block handed over to
-    the writer is held as it is (read-only), any other block as a copy; the file is the same."""
+def test_a_held_table_is_read_as_read_only_views_of_it_and_its_file_holds_the_same(tmp_path):
+    """Row ranges of a table held in memory are read-only views of it, not copies."""
     from fieldtest.io.tables import HELD
 
     t = np.arange(1000) / FS
-    block = {"time_s": t.copy(), "x": np.sin(t)}
-    path = tmp_path / f"handed_{handed_over}.parquet"
+    path = tmp_path / "held.parquet"
     try:
         with TableWriter(path, {"what": "test"}) as writer:
-            writer.write(block, handed_over=handed_over)
+            writer.write({"time_s": t, "x": np.sin(t)})
         reader = TableReader(path)
         whole = reader.read(["x"])["x"]
-        assert np.shares_memory(whole, block["x"]) is handed_over
-        assert block["x"].flags.writeable is not handed_over  # the caller's own arrays stay its own
         part = reader.read(["x"], 100, 700)["x"]
         assert np.shares_memory(part, whole) and not part.flags.writeable
         np.testing.assert_array_equal(part, np.sin(t[100:700]))

@@ -117,22 +117,15 @@ class TableReader:
             yield a, self.read([column], a, a + block + overlap)[column]
 
 
-def _read_only(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    for a in cols.values():
-        a.flags.writeable = False
-    return cols
-
-
 class TableWriter:
     """Blocks of equal-length columns appended to a Parquet artefact with ``meta`` in its metadata.
 
     Use as a context manager; :meth:`write` takes one block. While the blocks together fit the
-    hand-off's budget they are kept (read-only copies, or the arrays a caller hands over) and
-    the table is written when it closes, with :func:`~fieldtest.io.tables.write_arrays`: handed
-    on in memory, and behind the stage inside the runner. A longer table is written to its file
-    block by block from the block that passes the budget on, and later stages read it back in
-    blocks. Metadata may be completed after the blocks (``writer.meta.update(...)``): it is
-    written when the table closes.
+    hand-off's budget they are kept (copies, read-only) and the table is written when it closes,
+    with :func:`~fieldtest.io.tables.write_arrays`: handed on in memory, and behind the stage
+    inside the runner. A longer table is written to its file block by block from the block that
+    passes the budget on, and later stages read it back in blocks. Metadata may be completed
+    after the blocks (``writer.meta.update(...)``): it is written when the table closes.
     A temporary table, which no lock record lists, is written with ``hashed=False``: no digest.
     """
 
@@ -151,19 +144,14 @@ class TableWriter:
     def __enter__(self) -> TableWriter:
         return self
 
-    def write(self, columns: Mapping[str, np.ndarray], *, handed_over: bool = False) -> None:
-        """Append one block of ``columns``.
-
-        ``handed_over``: the caller never uses these arrays again (nor anything they are views
-        of), so a block kept for the hand-off is kept as it is, made read-only, instead of copied.
-        """
+    def write(self, columns: Mapping[str, np.ndarray]) -> None:
         cols = {k: np.asarray(v) for k, v in columns.items()}
         self.n_rows += len(next(iter(cols.values()))) if cols else 0
         table = arrow_table(cols)
         if self._blocks is not None:
             self._bytes += sum(a.nbytes for a in cols.values())
             if self._bytes <= HELD.budget_bytes:
-                self._blocks.append(_read_only(cols) if handed_over else as_read(table))
+                self._blocks.append(as_read(table))
                 return
             # too long to hand on: the blocks so far go to the file, and every block after them
             blocks, self._blocks = self._blocks, None

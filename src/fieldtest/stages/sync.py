@@ -221,7 +221,7 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
                 cols = dict(cols)
                 cols["valid"] = cols["valid"].astype(bool)
                 _indices(cols, ref=ref, static_load=static_load, vehicle=vehicle, params=params, counts=counts)
-                writer.write(cols, handed_over=True)  # the grid's own block, let go once written
+                writer.write(cols)
             writer.meta["units"] = {TIME_COLUMN: "s", "valid": "bool",
                                     **{k: _unit(k, units) for k in cols if k not in (TIME_COLUMN, "valid")}}
     finally:
