@@ -99,6 +99,29 @@ def test_lowpass_valid_never_filters_across_a_gap():
     assert segments(ok) == [(130, 2000 - 130), (2100 + 130, 4000 - 130)]
 
 
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 7])
+def test_each_valid_stretch_is_low_passed_to_the_bit_as_scipys_sosfiltfilt(order):
+    """lowpass_valid keeps the filter's initial state between stretches: the numbers stay scipy's."""
+    from scipy import signal as sp_signal
+
+    from fieldtest.core.dsp import butter_lowpass_sos
+
+    fs, cutoff = 260.0, 2.0
+    sos = butter_lowpass_sos(sfreq_hz=fs, cutoff_hz=cutoff, order=order)
+    rng = np.random.default_rng(order)
+    x = np.cumsum(rng.standard_normal(20_000)) + 50.0
+    valid = np.ones(x.size, dtype=bool)
+    # stretches of every length around the shortest one filtered (the padding plus one), and long ones
+    cuts = np.cumsum([3 * (2 * len(sos) + 1) + k for k in (0, 1, 2, 5, 40, 700, 3000)])
+    valid[cuts] = False
+    y, ok = lowpass_valid(x, valid, sfreq_hz=fs, cutoff_hz=cutoff, order=order)
+    stretches = [(a, b) for a, b in segments(valid) if b - a > 3 * (2 * len(sos) + 1)]
+    assert len(stretches) >= 6 and segments(ok) == stretches
+    for a, b in stretches:
+        want = sp_signal.sosfiltfilt(sos, x[a:b])
+        assert y[a:b].tobytes() == want.tobytes(), (order, a, b)
+
+
 def test_hampel_finds_isolated_spikes():
     rng = np.random.default_rng(3)
     fs = 260.0

@@ -240,8 +240,8 @@ def lowpass_valid(x: np.ndarray, valid: np.ndarray, *, sfreq_hz: float, cutoff_h
     """
     from fieldtest.core.clean import segments
 
-    sos = butter_lowpass_sos(sfreq_hz=sfreq_hz, cutoff_hz=cutoff_hz, order=order)
-    padlen = 3 * (2 * len(sos) + 1)
+    filt = _zero_phase(sfreq_hz, cutoff_hz, order)
+    padlen = 3 * (2 * len(filt.sos) + 1)
     edge = int(round(edge_s * sfreq_hz))
     x = np.asarray(x, dtype=float)
     out = np.full(x.shape, np.nan)
@@ -249,7 +249,43 @@ def lowpass_valid(x: np.ndarray, valid: np.ndarray, *, sfreq_hz: float, cutoff_h
     for a, b in segments(valid):
         if b - a <= max(padlen, 2 * edge):
             continue
-        out[a:b] = sp_signal.sosfiltfilt(sos, x[a:b])
+        out[a:b] = filt(x[a:b])
         keep[a + edge : b - edge] = True
     out[~keep] = np.nan
     return out, keep
+
+
+@dataclass(frozen=True)
+class _ZeroPhase:
+    """``scipy.signal.sosfiltfilt(sos, x)`` of 1-D arrays, with what depends on the filter alone computed once.
+
+    A run low-passes each valid stretch of each column on its own: hundreds of calls, in
+    which ``sosfiltfilt`` computed the same initial state (``sosfilt_zi``) every time, a third
+    of its cost on the one-hour run. The steps are scipy's own, in its order: the odd extension
+    by ``pad`` samples at each end, ``sosfilt`` forward from the steady state at the first
+    sample, backward from the last, then the extension cut off. So the numbers are scipy's to
+    the bit (``tests/test_dsp.py`` compares them).
+    """
+
+    sos: np.ndarray
+    zi: np.ndarray
+    pad: int
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        n = self.pad
+        if x.size <= n:
+            raise SignalError(f"the signal has {x.size} samples; this low-pass needs more than {n}")
+        ext = np.concatenate((2 * x[:1] - x[n:0:-1], x, 2 * x[-1:] - x[-2:-(n + 2):-1]))
+        y, _ = sp_signal.sosfilt(self.sos, ext, zi=self.zi * ext[:1])
+        y, _ = sp_signal.sosfilt(self.sos, y[::-1], zi=self.zi * y[-1:])
+        return y[::-1][n:-n]
+
+
+@functools.lru_cache(maxsize=16)
+def _zero_phase(sfreq_hz: float, cutoff_hz: float, order: int) -> _ZeroPhase:
+    sos = butter_lowpass_sos(sfreq_hz=sfreq_hz, cutoff_hz=cutoff_hz, order=order)
+    zi = sp_signal.sosfilt_zi(sos)
+    # sosfiltfilt's default padding: three times the taps, less a section's zero coefficients
+    taps = 2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    zi.flags.writeable = False  # (sosfilt takes sos only as a writable buffer, though it never writes into it)
+    return _ZeroPhase(sos, zi, 3 * taps)
