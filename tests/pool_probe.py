@@ -1,8 +1,16 @@
-"""What a process-pool worker sees of its libraries' thread pools, for tests/test_runner.py."""
+"""What a process sees of its libraries' thread pools: a pool worker in tests/test_runner.py,
+the test process in tests/test_blas_threads.py."""
 
 from __future__ import annotations
 
 import os
+
+
+def blas_threads() -> list[int]:
+    """The threads of each BLAS library this process has loaded (NumPy's and SciPy's OpenBLAS)."""
+    import threadpoolctl
+
+    return [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
 
 
 def thread_pools(variables: tuple[str, ...]) -> dict:
@@ -10,8 +18,7 @@ def thread_pools(variables: tuple[str, ...]) -> dict:
     import numpy  # noqa: F401 (loads OpenBLAS)
     import polars
     import pyarrow
-    import threadpoolctl
 
     return {"env": {name: os.environ.get(name) for name in variables},
             "polars": polars.thread_pool_size(), "arrow": pyarrow.cpu_count(),
-            "openblas": [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]}
+            "openblas": blas_threads()}

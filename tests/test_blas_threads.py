@@ -6,15 +6,12 @@ import dataclasses
 
 import pytest
 import threadpoolctl
+from pool_probe import blas_threads as _blas_threads
 from synth import write_simple_run
 
 from fieldtest.runner import registry
 from fieldtest.runner.blas import BLAS_VARIABLES, one_blas_thread
 from fieldtest.runner.run import process_run
-
-
-def _blas_threads() -> list[int]:
-    return [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
 
 
 @pytest.fixture

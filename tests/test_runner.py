@@ -392,5 +392,5 @@ def test_the_command_freezes_what_the_stage_imports_made_and_leaves_a_library_us
         done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr
         frozen[name] = int(re.search(r"frozen (\d+)", done.stderr).group(1))
-    assert frozen["command"] > 10_000  # the modules, classes and functions of scipy, polars, pint...
+    assert frozen["command"] > 10_000  # the modules, classes and functions of scipy and fieldtest
     assert frozen["library"] == 0

@@ -1,13 +1,15 @@
 """The pipeline: every stage, in the order it runs.
 
-The stage modules import scipy, matplotlib, polars and pint. They are imported when
-``STAGES`` or ``PREDICT_STAGES`` is first used, not with this module, so a process that
-only hands its runs to a pool of workers (``--jobs N``) never pays for those imports:
-its workers do, once each.
+The stage modules import scipy; polars, pint and matplotlib are imported where they are
+first used (ingest's readers and unit conversions, the report). The stage modules are
+imported when ``STAGES`` or ``PREDICT_STAGES`` is first used, not with this module, so a
+process that only hands its runs to a pool of workers (``--jobs N``) never pays for those
+imports: its workers do, once each.
 
 In fieldtest's own processes (the command, its pool workers: :func:`freeze_after_load`),
-the objects those imports made are then frozen (:func:`gc.freeze`): modules, classes,
-functions and the libraries' tables, which live as long as the process anyway. The garbage
+the objects the stage imports made are then frozen (:func:`gc.freeze`): scipy's and
+fieldtest's modules, classes, functions and tables, which live as long as the process
+anyway (what polars, pint and matplotlib make later is not frozen). The garbage
 collector's full collections no longer go through them: the four of the one-hour run took
 0.41-0.65 s, and 0.12-0.23 s with the freeze. A notebook's session is never frozen.
 """
