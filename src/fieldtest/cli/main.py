@@ -220,7 +220,7 @@ def status(raw: Path, out: Path, config: Path | None, overrides: tuple[str, ...]
     import json
 
     from fieldtest.runner.campaign_runs import campaign_runs
-    from fieldtest.runner.run import plan_run
+    from fieldtest.runner.decide import plan_run
 
     with usage_errors():
         params = _params(config, overrides, raw)

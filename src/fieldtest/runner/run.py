@@ -1,4 +1,5 @@
-"""Run the stages of one run, incrementally: what its lock record still holds is skipped.
+"""Run the stages of one run, incrementally: what its lock record still holds is skipped
+(:mod:`fieldtest.runner.decide` says which).
 
 A problem with the run never raises: it ends up in its results.json (a campaign's runs, in
 one process or in parallel, are :mod:`fieldtest.runner.campaign_runs`).
@@ -14,16 +15,24 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fieldtest.errors import ConfigError, FieldtestError
+from fieldtest.errors import FieldtestError
 from fieldtest.io.behind import settle, writing_behind
 from fieldtest.io.results import build_results
-from fieldtest.io.runconfig import RunConfig, load_run_config, run_id_of, source_path
+from fieldtest.io.runconfig import load_run_config, run_id_of
 from fieldtest.io.store import RunStore, dumps_json, write_bytes, write_json
 from fieldtest.io.tables import HELD
 from fieldtest.io.vehicles import search_path
-from fieldtest.runner import registry
 from fieldtest.runner.blas import one_blas_thread
-from fieldtest.runner.lock import RunLock, digests, fingerprint, prefetch, why_run
+from fieldtest.runner.decide import (
+    decide,
+    first_forced,
+    pipeline_stages,
+    prefetch_raw,
+    stage_names,
+    stage_outputs,
+    upstream_inputs,
+)
+from fieldtest.runner.lock import RunLock, digests
 from fieldtest.stages.base import RunContext, Stage
 from fieldtest.stages.params import Params, PredictPipelineParams
 from fieldtest.stages.vehicle import run_vehicle
@@ -68,125 +77,6 @@ def _failure(stage: str, exc: BaseException) -> dict[str, str]:
     return {"stage": stage, "message": f"internal error ({type(exc).__name__}): {exc}"}
 
 
-def _raw_files(run_dir: Path, config: RunConfig) -> dict[str, Path]:
-    """run.toml and every source file there is, under their names in ingest's lock record."""
-    files = {"raw/run.toml": run_dir / "run.toml"}
-    for name, spec in config.sources.items():
-        try:
-            path = source_path(run_dir, spec, name)
-        except FieldtestError:
-            continue  # ingest itself reports it
-        if path.is_file():
-            files[f"raw/{spec.file}"] = path
-    return files
-
-
-def _raw_inputs(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> tuple[dict[str, str], dict]:
-    """Fingerprints of run.toml and every source file (ingest's inputs)."""
-    previous = (lock_entry or {}).get("input_prints", {})
-    prints = {key: fingerprint(path, previous.get(key)) for key, path in _raw_files(run_dir, config).items()}
-    return digests(prints), prints
-
-
-def _prefetch_raw(run_dir: Path, config: RunConfig, lock_entry: dict | None) -> None:
-    """Start reading the digests of the raw files ingest's decision will need, on the hashing
-    thread, while this process loads the stages' libraries."""
-    previous = (lock_entry or {}).get("input_prints", {})
-    for key, path in _raw_files(run_dir, config).items():
-        prefetch(path, previous.get(key))
-
-
-def _outputs(store: RunStore, stage: Stage) -> dict[str, dict] | None:
-    """Fingerprints of what a stage wrote: its folder, and any declared file at the run's root."""
-    files = [p for p in sorted((store.root / stage.name).glob("*")) if p.is_file() and not p.name.startswith(".")]
-    files += [store.root / w for w in stage.writes if "/" not in w and (store.root / w).is_file()]
-    return {str(p.relative_to(store.root)): fingerprint(p) for p in files}
-
-
-def _current_outputs(store: RunStore, entry: dict | None) -> dict[str, dict] | None:
-    if not entry:
-        return None
-    out = {}
-    for name, old in entry["outputs"].items():
-        path = store.root / name
-        if not path.is_file():
-            return None
-        out[name] = fingerprint(path, old)
-    return out
-
-
-def _names(pipeline: tuple[Stage, ...] | None) -> tuple[str, ...]:
-    """The stage names of ``pipeline`` (default: the calibration stages, named without importing them)."""
-    return registry.STAGE_NAMES if pipeline is None else tuple(s.name for s in pipeline)
-
-
-def _stages(pipeline: tuple[Stage, ...] | None) -> tuple[Stage, ...]:
-    """``pipeline``, or by default the calibration stages (this imports their libraries)."""
-    return registry.STAGES if pipeline is None else pipeline
-
-
-def _forced_from(names: tuple[str, ...], force_from: str | None) -> int:
-    """Index of the first stage ``--from`` forces (past the end when there is none)."""
-    if force_from is None:
-        return len(names)
-    if force_from not in names:
-        raise ConfigError(f"--from {force_from!r} is not a stage; the stages are {', '.join(names)}")
-    return names.index(force_from)
-
-
-def _upstream_inputs(upstream: dict[str, dict[str, str]]) -> dict[str, str]:
-    """A stage's inputs: the digests of what the stages before it wrote."""
-    return {f"{k}/{n}": h for k, v in upstream.items() for n, h in v.items()}
-
-
-def _decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[str, dict[str, str]],
-            params: dict, *, forced: bool) -> tuple[str | None, dict[str, str] | None, dict]:
-    """Why ``stage`` must run (``None``: its lock record holds), and the fingerprints of its raw
-    inputs (ingest's; ``None`` for a stage whose inputs are what the stages before it wrote)."""
-    if stage.name == "ingest":
-        raw, prints = _raw_inputs(ctx.run_dir, ctx.config, entry)
-    else:
-        raw, prints = None, {}
-    if forced:
-        return "forced", raw, prints
-    reason = why_run(entry, version=stage.version, params=params,
-                     inputs=raw if raw is not None else _upstream_inputs(upstream),
-                     outputs=_current_outputs(ctx.store, entry))
-    if reason is None and not ctx.store.has_summary(stage.name):
-        reason = "its summary is missing"
-    return reason, raw, prints
-
-
-def plan_run(run_dir: Path, out: Path, *, params: Params | None = None, pipeline: tuple[Stage, ...] | None = None,
-             force: bool = False, force_from: str | None = None) -> tuple[str, list[tuple[str, str | None]]]:
-    """What :func:`process_run` would do, without doing it: each stage and why it would run
-    (``None``: it would be skipped)."""
-    params = params or Params()
-    pipeline = _stages(pipeline)
-    try:
-        config = load_run_config(run_dir)
-    except FieldtestError as exc:
-        return run_dir.name, [("config", f"run.toml is invalid: {exc}")]
-    store = RunStore(out, run_id_of(run_dir, config))
-    ctx = RunContext(run_dir=run_dir, config=config, store=store)
-    lock = RunLock(store.root)
-    forced_from = _forced_from(_names(pipeline), force_from)
-    upstream: dict[str, dict[str, str]] = {}
-    plan, earlier_runs = [], False
-    for i, stage in enumerate(pipeline):
-        entry = lock.entry(stage.name)
-        section = getattr(params, stage.name, None)
-        values = section.model_dump(mode="json") if section is not None else {}
-        reason, _, _ = _decide(stage, entry, ctx, upstream, values, forced=force or i >= forced_from)
-        if reason is None and earlier_runs:
-            reason = "an earlier stage runs"
-        earlier_runs |= reason is not None
-        if entry:
-            upstream[stage.name] = digests(entry["outputs"])
-        plan.append((stage.name, reason))
-    return store.run_id, plan
-
-
 def _write_if_changed(path: Path, obj: dict) -> None:
     data = dumps_json(obj).encode("utf-8")
     if not (path.is_file() and path.read_bytes() == data):
@@ -225,9 +115,9 @@ def process_run(
     the run's status is ``failed``.
     """
     params = params or Params()
-    names = _names(pipeline)
+    names = stage_names(pipeline)
     wanted = stages or names
-    forced_from = _forced_from(names, force_from)
+    forced_from = first_forced(names, force_from)
     t0 = time.perf_counter()
     try:
         config = load_run_config(run_dir)
@@ -240,8 +130,8 @@ def process_run(
     store = RunStore(out, run_id_of(run_dir, config))
     lock = RunLock(store.root)
     if names[0] == "ingest" and "ingest" in wanted:
-        _prefetch_raw(run_dir, config, lock.entry("ingest"))
-    pipeline = _stages(pipeline)  # once the raw files are being hashed
+        prefetch_raw(run_dir, config, lock.entry("ingest"))
+    pipeline = pipeline_stages(pipeline)  # once the raw files are being hashed
     ctx = RunContext(run_dir=run_dir, config=config, store=store,
                      vehicles_dirs=search_path(vehicles_dirs, campaign=campaign_dir or run_dir.parent),
                      memory_mb=params.pipeline.memory_mb, threads=max(1, threads - 1))
@@ -281,14 +171,14 @@ def process_run(
         t = time.perf_counter()
         try:
             settle(store.root / done.stage.name)
-            outputs = _outputs(store, done.stage)
+            outputs = stage_outputs(store, done.stage)
         except Exception as exc:  # its files could not be written: it did not run
             store.clear_stage(done.stage.name)
             discard(done.stage)
             failed(done.stage, exc)
             return False
         # the outputs of the stages before it, the one written behind it included, once they are all recorded
-        inputs = done.raw_inputs if done.raw_inputs is not None else _upstream_inputs(upstream)
+        inputs = done.raw_inputs if done.raw_inputs is not None else upstream_inputs(upstream)
         if not errors:  # a report drawn for a failed run is not a result to keep
             lock.record(done.stage.name, version=done.stage.version, params=done.params, inputs=inputs,
                         input_prints=done.input_prints, outputs=outputs,
@@ -303,7 +193,7 @@ def process_run(
     # The stage that ran last, while its tables are still being written behind it: the next
     # stage runs meanwhile when its lock record cannot hold anyway (it has none, or it is forced).
     behind_us: _Ran | None = None
-    with writing_behind(), one_blas_thread():  # the libraries are loaded: _stages imported them
+    with writing_behind(), one_blas_thread():  # the libraries are loaded: pipeline_stages imported them
         for i, stage in enumerate(pipeline):
             entry = lock.entry(stage.name)
             forced = force or i >= forced_from
@@ -321,7 +211,7 @@ def process_run(
                 continue
             section = getattr(params, stage.name, None)
             section_values = section.model_dump(mode="json") if section is not None else {}
-            reason, raw_inputs, input_prints = _decide(stage, entry, ctx, upstream, section_values, forced=forced)
+            reason, raw_inputs, input_prints = decide(stage, entry, ctx, upstream, section_values, forced=forced)
             if reason is None and not (errors and stage.always):
                 skipped.append(stage.name)
                 upstream[stage.name] = digests(entry["outputs"])
