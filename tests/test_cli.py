@@ -145,3 +145,30 @@ def test_json_usage_errors_are_json(tmp_path):
     result = CliRunner().invoke(group, ["run", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), "--json"])
     doc = json.loads(result.output)
     assert result.exit_code == 2 and "holds no run folder" in doc["error"]
+
+
+@pytest.mark.parametrize("command", ["schema", "status"])
+def test_output_into_a_pipe_whose_reader_has_gone_ends_quietly_with_141(tmp_path, command):
+    """`fieldtest status ... | head` : the reader leaves, the command stops without an error
+    message or a traceback, and exits 141 (128 + SIGPIPE), told apart from a failed run (1).
+    ``schema`` has no error handler of its own, ``status`` has one (which used to turn the
+    broken pipe into ``Error: BrokenPipeError``)."""
+    import os
+    import subprocess
+    import sys
+
+    if command == "status":
+        raw, out = tmp_path / "raw", tmp_path / "out"
+        write_simple_run(raw / "R01", "csv", duration_s=3.0)
+        args = ["status", str(raw), "--out", str(out)]
+    else:
+        args = ["schema", "run-toml"]
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the command writes its first line
+    try:
+        proc = subprocess.run([sys.executable, "-m", "fieldtest", *args], stdout=write, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 141, proc.stderr
+    assert proc.stderr == ""

@@ -64,6 +64,8 @@ def handle_errors(func: Callable) -> Callable:
             if verbose:
                 traceback.print_exc()
             raise click.ClickException(str(exc)) from exc
+        except BrokenPipeError:
+            raise  # the reader of the output has gone: not an error (the command group ends quietly)
         except (OSError, MemoryError) as exc:
             if verbose:
                 traceback.print_exc()

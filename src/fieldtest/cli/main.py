@@ -34,8 +34,23 @@ class FieldtestGroup(click.Group):
     """The command group. With ``--json`` anywhere on the line, usage errors come out as JSON too.
 
     Ctrl-C exits 130 and SIGTERM 143 (128 + the signal), each with one line; both unwind the
-    stack first, so temporary files are removed and no half-written file is left.
+    stack first, so temporary files are removed and no half-written file is left. When the
+    reader of the output goes away (``fieldtest status ... | head``), the command stops the same
+    way, silently, with 141 (128 + SIGPIPE, what a shell reports for a command the pipe ended).
     """
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except BrokenPipeError:
+            import os
+            import sys
+
+            # what is still buffered for the pipe, or written on the way out, goes nowhere
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+            sys.exit(141)
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         import signal
