@@ -231,6 +231,41 @@ def test_verify_finds_an_artefact_corrupted_with_its_size_and_mtime_kept(tmp_pat
     assert "R1: filter/filtered.parquet: differs from what filter wrote (sha256)" in result.output
 
 
+def _flip_one_byte_keeping_size_and_mtime(path):
+    st = path.stat()
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_verify_checks_the_campaigns_coefficients_and_never_passes_a_folder_without_lock_records(tmp_path):
+    """coefficients.json is what `fieldtest monitor` applies: verify re-reads the campaign step's
+    artefacts too (it used to check the runs only). A folder with no lock record, such as a
+    mistyped OUT, is exit 2, never "every artefact matches"; one run's folder is that run."""
+    import json
+
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    write_simple_run(raw / "R1", duration_s=20.0)
+    assert CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "report.pdf=false"]).exit_code == 0
+    result = CliRunner().invoke(cli, ["verify", str(out)])
+    assert result.exit_code == 0
+    assert "1 run(s) and the campaign checked: every artefact matches" in result.output
+    _flip_one_byte_keeping_size_and_mtime(out / "coefficients.json")
+    result = CliRunner().invoke(cli, ["verify", str(out)])
+    assert result.exit_code == 1
+    assert "campaign: coefficients.json: differs from what campaign wrote (sha256)" in result.output
+    doc = json.loads(CliRunner().invoke(cli, ["verify", str(out), "--json"]).output)
+    assert doc["differ"] == {} and [d["artefact"] for d in doc["campaign_differs"]] == ["coefficients.json"]
+    # one run's folder: that run alone, whose artefacts are whole
+    result = CliRunner().invoke(cli, ["verify", str(out / "R1")])
+    assert result.exit_code == 0 and result.output.startswith("1 run(s) checked")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = CliRunner().invoke(cli, ["verify", str(empty)])
+    assert result.exit_code == 2 and "holds no lock record" in result.output
+
+
 HOLD = """
 import sys, time
 from pathlib import Path

@@ -18,12 +18,13 @@ from fieldtest.cli.main import cli
 @verbose_option
 @handle_errors
 def verify(out: Path, as_json: bool, verbose: bool) -> None:
-    """Re-hash every artefact under OUT and name those that differ from their lock record.
+    """Re-hash every artefact under OUT (each run's, and the campaign's: coefficients.json and the
+    campaign report), or of one run (OUT/RUN_ID), and name those that differ from their lock record.
 
     A re-run skips a file whose size and modification time are unchanged (as DVC does), so a
     file corrupted with both kept goes unnoticed until this check reads every byte. Exit
-    status: 0 when everything matches, 1 when anything differs or is missing; `fieldtest run
-    RAW --out OUT --force` (or `--from STAGE`) then rewrites it.
+    status: 0 when everything matches, 1 when anything differs or is missing, 2 when OUT holds
+    no lock record; `fieldtest run RAW --out OUT --force` (or `--from STAGE`) then rewrites it.
 
     \b
     Example:
@@ -31,18 +32,29 @@ def verify(out: Path, as_json: bool, verbose: bool) -> None:
     """
     from fieldtest.runner.lock import LOCK_FILE, verify as verify_run
 
-    runs = sorted(p.parent for p in out.glob(f"*/{LOCK_FILE}"))
-    found = {r.name: verify_run(r) for r in runs}
-    bad = {k: v for k, v in found.items() if v}
+    # the runs' lock records, and OUT's own: the campaign step's (coefficients.json, the campaign
+    # report), or, when OUT is one run's folder, that run's
+    runs = {p.parent.name: p.parent for p in sorted(out.glob(f"*/{LOCK_FILE}"))}
+    own = (out / LOCK_FILE).is_file()
+    if own and not runs:
+        runs[out.name] = out
+    if not runs:  # the wrong folder must never pass as verified
+        raise click.UsageError(f"{out} holds no lock record ({LOCK_FILE}, its own or in a folder in it), so "
+                               "there is nothing to verify; give the OUT of `fieldtest run`, or one run's folder in it")
+    bad = {k: v for k, v in ((name, verify_run(root)) for name, root in runs.items()) if v}
+    campaign = verify_run(out) if own and out not in runs.values() else None
     if as_json:
-        click.echo(json.dumps({"runs": len(runs), "differ": {k: [{"artefact": a, "problem": p} for a, p in v]
-                                                             for k, v in bad.items()}}, indent=2))
+        click.echo(json.dumps({"runs": len(runs), "campaign": campaign is not None,
+                               "differ": {k: [{"artefact": a, "problem": p} for a, p in v] for k, v in bad.items()},
+                               "campaign_differs": [{"artefact": a, "problem": p} for a, p in campaign or []]},
+                              indent=2))
     else:
-        for run_id, problems in bad.items():
-            for artefact, problem in problems:
-                click.echo(f"{run_id}: {artefact}: {problem}")
-        n = sum(len(v) for v in bad.values())
-        click.echo(f"{len(runs)} run(s) checked: " + (f"{n} artefact(s) differ in {len(bad)} run(s); "
-                                                     "`fieldtest run RAW --out OUT --force` rewrites them"
-                                                     if bad else "every artefact matches its lock record"))
-    sys.exit(1 if bad else 0)
+        lines = [(name, a, p) for name, v in bad.items() for a, p in v]
+        lines += [("campaign", a, p) for a, p in campaign or []]
+        for name, artefact, problem in lines:
+            click.echo(f"{name}: {artefact}: {problem}")
+        where = [*bad, *(["the campaign"] if campaign else [])]
+        click.echo(f"{len(runs)} run(s){'' if campaign is None else ' and the campaign'} checked: "
+                   + (f"{len(lines)} artefact(s) differ in {', '.join(where)}; `fieldtest run RAW --out OUT --force` "
+                      "rewrites them" if lines else "every artefact matches its lock record"))
+    sys.exit(1 if bad or campaign else 0)
