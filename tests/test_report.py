@@ -182,15 +182,39 @@ def test_campaign_report(sim_campaign):
 
 
 def test_report_command_rebuilds_identically_but_for_the_timestamp(sim_campaign, hashes):
+    """Nothing is recomputed; the lock records take the new reports' fingerprints (and nothing
+    else of them changes), so verify passes and a re-run has nothing to do."""
     out = sim_campaign[0]
     before = (out / "PULSE" / "report.html").read_text()
-    stage_outputs = {k: v for k, v in hashes(out / "PULSE").items() if k.endswith((".parquet", ".json"))}
+    lock_path = out / "PULSE" / "fieldtest.lock.json"
+    lock_before = json.loads(lock_path.read_text())
+    stage_outputs = {k: v for k, v in hashes(out / "PULSE").items()
+                     if k.endswith((".parquet", ".json")) and k != "fieldtest.lock.json"}
     result = CliRunner().invoke(cli, ["report", str(out), "--no-pdf"])
     assert result.exit_code == 0, result.output
     after = (out / "PULSE" / "report.html").read_text()
     stamp = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00")
     assert stamp.sub("T", before) == stamp.sub("T", after)
-    assert {k: v for k, v in hashes(out / "PULSE").items() if k.endswith((".parquet", ".json"))} == stage_outputs
+    assert {k: v for k, v in hashes(out / "PULSE").items()
+            if k.endswith((".parquet", ".json")) and k != "fieldtest.lock.json"} == stage_outputs
+    lock_after = json.loads(lock_path.read_text())
+    html_print = lock_after["stages"]["report"]["outputs"].pop("report.html")
+    assert html_print["sha256"] == "sha256:" + hashes(out / "PULSE")["report.html"]
+    lock_before["stages"]["report"]["outputs"].pop("report.html")
+    assert lock_after == lock_before
+    result = CliRunner().invoke(cli, ["verify", str(out)])
+    assert result.exit_code == 0, result.output
+
+
+def test_report_command_takes_one_runs_folder(sim_campaign):
+    out = sim_campaign[0]
+    others = {p: p.stat().st_mtime_ns for p in out.glob("*/report.html") if p.parent.name != "PULSE"}
+    campaign = (out / "campaign.html").stat().st_mtime_ns
+    result = CliRunner().invoke(cli, ["report", str(out / "PULSE"), "--no-pdf"])
+    assert result.exit_code == 0, result.output
+    assert result.output.split() == [str(out / "PULSE" / "report.html")]
+    assert {p: p.stat().st_mtime_ns for p in others} == others  # the other runs' reports untouched
+    assert (out / "campaign.html").stat().st_mtime_ns == campaign
 
 
 def test_failed_run_still_gets_a_report_with_its_error(tmp_path):

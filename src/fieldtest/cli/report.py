@@ -17,27 +17,36 @@ from fieldtest.cli.main import cli
 @verbose_option
 @handle_errors
 def report(out: Path, pdf: bool, wait: bool, verbose: bool) -> None:
-    """Rebuild every run's report and the campaign report in OUT, without recomputing.
+    """Rebuild every run's report and the campaign report in OUT (or one run's report:
+    OUT/RUN_ID), without recomputing.
 
     Reads results.json and the stage outputs under OUT/<run_id>/ and writes report.html
     (and report.pdf) beside them, then campaign.html (and campaign.pdf) when OUT holds a
     campaign.json. The same stage outputs give the same reports; only the generation
-    timestamp differs.
+    timestamp differs. The lock records take the new reports' fingerprints, so `fieldtest
+    verify` and the next `fieldtest run` accept them.
 
     \b
     Example:
       fieldtest report reports/sample
+      fieldtest report reports/sample/R01 --no-pdf
     """
     from fieldtest.report.build import build_campaign_report, build_run_report
+    from fieldtest.runner.lock import RunLock
     from fieldtest.runner.outlock import out_lock
 
-    runs = sorted(p.parent for p in out.glob("*/results.json"))
-    if not runs and not (out / "campaign.json").is_file():
-        raise click.UsageError(f"{out} holds no run results (no */results.json); run `fieldtest run` first")
-    with out_lock(out, wait=wait):
-        for root in runs:
-            for path in build_run_report(root, pdf=pdf):
-                click.echo(str(path))
-        if (out / "campaign.json").is_file():
-            for path in build_campaign_report(out, pdf=pdf):
+    one_run = (out / "results.json").is_file()  # OUT/RUN_ID: that run's report alone
+    runs = [out] if one_run else sorted(p.parent for p in out.glob("*/results.json"))
+    campaign = not one_run and (out / "campaign.json").is_file()
+    if not runs and not campaign:
+        raise click.UsageError(f"{out} holds no run results (no results.json in it or in a folder in it); "
+                               "run `fieldtest run` first")
+    with out_lock(out.parent if one_run else out, wait=wait):  # the OUT that `fieldtest run` writes
+        for root, stage, build in [*((r, "report", build_run_report) for r in runs),
+                                   *([(out, "campaign", build_campaign_report)] if campaign else [])]:
+            written = build(root, pdf=pdf)
+            lock = RunLock(root)
+            lock.rewrote(stage, written)
+            lock.save()
+            for path in written:
                 click.echo(str(path))

@@ -86,6 +86,19 @@ class RunLock:
                               "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
         self.dirty = True
 
+    def rewrote(self, stage: str, paths: list[Path]) -> None:
+        """``stage``'s outputs ``paths`` were written again from the inputs its record holds
+        (``fieldtest report``): their new fingerprints replace the old, so neither a re-run nor
+        ``fieldtest verify`` takes them for files changed by hand. A stage without a record
+        (a failed run's report) stays without one."""
+        entry = self.stages.get(stage)
+        if entry is None:
+            return
+        root = self.path.parent
+        for path in paths:
+            entry["outputs"][str(path.relative_to(root))] = fingerprint(path)
+        self.dirty = True
+
     def forget(self, stage: str) -> None:
         if self.stages.pop(stage, None) is not None:
             self.dirty = True
