@@ -310,13 +310,13 @@ def test_channel_checks_take_the_extremes_of_the_finite_samples_only():
 
 
 def test_predict_in_small_blocks_gives_the_whole_records_prediction(sim_campaign, tmp_path):
-    from fieldtest.runner.campaign_runs import predict_campaign
+    from fieldtest.runner.campaign_runs import predict_campaign, predict_params
 
     out, _, _ = sim_campaign
     doc = json.loads((out / "coefficients.json").read_text())
     raw = out.parent / "raw"
-    small = predict_campaign(raw, tmp_path / "small", coefficients=doc, memory_mb=SMALL)
-    whole = predict_campaign(raw, tmp_path / "whole", coefficients=doc, memory_mb=65536)
+    small = predict_campaign(raw, tmp_path / "small", params=predict_params(doc, memory_mb=SMALL))
+    whole = predict_campaign(raw, tmp_path / "whole", params=predict_params(doc, memory_mb=65536))
     assert all(o.ok for o in small + whole)
     for o in whole:
         a = json.loads((tmp_path / "small" / o.run_id / "results.json").read_text())["prediction"]

@@ -226,7 +226,8 @@ def test_predict_flags_the_same_exceedances_as_the_wheelset(sim_campaign, tmp_pa
     (service / "run.toml").write_text(tomli_w.dumps(doc))
     level = round(0.8 * results["PULSE"]["safety"]["D_max"], 2)  # a level this run crosses several times
     result = CliRunner().invoke(cli, ["predict", str(service.parent), "--coefficients", str(out / "coefficients.json"),
-                                      "--out", str(tmp_path / "pred"), "--limit", str(level)])
+                                      "--out", str(tmp_path / "pred"), "--limit", str(level),
+                                      "--warning-level", str(round(0.75 * level, 2))])
     assert result.exit_code == 0, result.output
     pred = json.loads((tmp_path / "pred" / "PULSE" / "results.json").read_text())["prediction"]
     assert pred["band"].startswith("level-dependent") and pred["lag_s"] > 0  # D̂ lags D

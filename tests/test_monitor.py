@@ -57,6 +57,46 @@ def test_alarm_states_have_hysteresis_and_a_minimum_duration():
     assert [(round(c[0], 2), c[2], c[3]) for c in changes] == [(1.1, 0, 2), (3.1, 2, 0)]  # 0.77 is inside hysteresis
 
 
+@pytest.mark.parametrize(("levels", "says"), [
+    ({"warn": 0.9, "alarm": 0.5}, "0 < warn < alarm; got warn 0.9, alarm 0.5"),
+    ({"warn": -0.1}, "got warn -0.1"),
+    ({"hysteresis": 0.7}, "hysteresis 0.7 must be at least 0 and below warn 0.6"),
+    ({"min_duration_s": -1.0}, "min_duration_s -1 must be at least 0"),
+])
+def test_alarm_levels_out_of_order_are_refused(levels, says):
+    """A warn level above the alarm would raise 'alarm' with no 'warn' before it; a hysteresis
+    as large as the warn level would never let the state fall back to 'ok'."""
+    from fieldtest.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=says.replace("(", r"\(")):
+        Alarm(**levels)
+
+
+def test_monitor_and_predict_refuse_levels_out_of_order_before_writing_anything(tmp_path):
+    from click.testing import CliRunner
+    from synth import write_simple_run
+
+    from fieldtest.cli.main import cli
+
+    raw = tmp_path / "raw"
+    write_simple_run(raw / "R01", "csv", duration_s=3.0)
+    coefficients = _coefficients(tmp_path / "coefficients.json")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["predict", str(raw), "--coefficients", str(coefficients), "--out", str(out),
+                                      "--warning-level", "0.7", "--limit", "0.5"])
+    assert result.exit_code == 2, result.output
+    assert "warning_level 0.7 must be below limit 0.5" in result.output
+    result = CliRunner().invoke(cli, ["predict", str(raw), "--coefficients", str(coefficients), "--out", str(out),
+                                      "--limit", "-1"])
+    assert result.exit_code == 2 and "limit: Input should be greater than 0 (got -1.0)" in result.output
+    assert not out.exists()
+    log = tmp_path / "events.jsonl"
+    result = CliRunner().invoke(cli, ["monitor", "--replay", str(raw / "R01"), "--coefficients", str(coefficients),
+                                      "--warn", "0.9", "--alarm", "0.5", "--out", str(log)])
+    assert result.exit_code == 2 and "0 < warn < alarm" in result.output
+    assert not log.exists()
+
+
 def test_the_decimator_keeps_each_intervals_peak_across_chunks():
     est = Estimator(MODELS["D3"], COEF, None, (-0.02, 0.02), {})
     dec = Decimator(10.0)
@@ -184,7 +224,7 @@ def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign
     """After the filter settles, the monitor's D̂ is predict's, delayed by the causal filter's group delay."""
     from fieldtest.io.runconfig import load_run_config
     from fieldtest.io.tables import read_table
-    from fieldtest.runner.campaign_runs import load_coefficients, predict_campaign
+    from fieldtest.runner.campaign_runs import load_coefficients, predict_campaign, predict_params
     from fieldtest.runner.monitor import MonitorSettings, ReplayFeed, Session, estimator_for
 
     out = sim_campaign[0]
@@ -194,7 +234,7 @@ def test_a_replayed_run_gives_predicts_numbers_and_every_exceedance(sim_campaign
 
     one = tmp_path / "raw"
     shutil.copytree(run, one / "PULSE")
-    [outcome] = predict_campaign(one, tmp_path / "pred", coefficients=doc)
+    [outcome] = predict_campaign(one, tmp_path / "pred", params=predict_params(doc))
     assert outcome.ok, outcome.errors
     pred, _ = read_table(tmp_path / "pred" / "PULSE" / "predict" / "predicted.parquet")
     predicted = json.loads((tmp_path / "pred" / "PULSE" / "results.json").read_text())["prediction"]

@@ -64,7 +64,8 @@ def coefficients(vehicle: str, vehicles_dirs: tuple[Path, ...], as_json: bool, v
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="coefficients.json written by `fieldtest run` for the calibration campaign.")
 @out_option
-@click.option("--warning-level", type=float, default=0.6, show_default=True, help="|D̂| that raises a warning.")
+@click.option("--warning-level", type=float, default=0.6, show_default=True,
+              help="|D̂| that raises a warning (below --limit).")
 @click.option("--limit", type=float, default=0.8, show_default=True, help="|D̂| limit.")
 @click.option("--strict", is_flag=True,
               help="Refuse coefficients from calibration runs that disagree (exit 1) instead of warning.")
@@ -88,16 +89,16 @@ def predict(raw: Path, coefficients_file: Path, out: Path, warning_level: float,
     Example:
       fieldtest predict data/service --coefficients reports/sample/coefficients.json --out reports/service
     """
-    from fieldtest.runner.campaign_runs import check_out_dir, load_coefficients, predict_campaign
+    from fieldtest.runner.campaign_runs import check_out_dir, load_coefficients, predict_campaign, predict_params
     from fieldtest.runner.outlock import out_lock
     from fieldtest.stages.predict import disagreement
 
-    with usage_errors():
+    with usage_errors():  # before anything is written
         check_out_dir(raw, out)
-        doc = load_coefficients(coefficients_file, strict=strict)  # before anything is written
+        doc = load_coefficients(coefficients_file, strict=strict)
+        params = predict_params(doc, warning_level=warning_level, limit=limit, memory_mb=memory_mb)
     if why := disagreement(doc):  # every run's results.json carries it too
         click.echo(f"fieldtest predict: warning: {why}", err=True)
     with out_lock(out, wait=wait), usage_errors():
-        outcomes = predict_campaign(raw, out, coefficients=doc, warning_level=warning_level, limit=limit,
-                                    memory_mb=memory_mb)
+        outcomes = predict_campaign(raw, out, params=params)
     echo_outcomes(outcomes, as_json=as_json, verbose=verbose, out=out)

@@ -30,6 +30,7 @@ from fieldtest.core.band import Band, coefficient_sd
 from fieldtest.core.clean import bridge_limit_s, segments
 from fieldtest.core.dsp import butter_lowpass_sos
 from fieldtest.core.models import ModelSpec
+from fieldtest.errors import ConfigError
 
 _MAD_TO_SIGMA = 1.4826
 STATES = ("ok", "warn", "alarm")
@@ -198,6 +199,17 @@ class Alarm:
     state: int = 0
     _candidate: int = 0
     _since: float | None = None
+
+    def __post_init__(self) -> None:
+        # levels out of order would raise 'alarm' without 'warn' first, or never leave a state
+        if not 0 < self.warn < self.alarm:
+            raise ConfigError(f"the levels must satisfy 0 < warn < alarm; got warn {self.warn:g}, "
+                              f"alarm {self.alarm:g}")
+        if not 0 <= self.hysteresis < self.warn:
+            raise ConfigError(f"hysteresis {self.hysteresis:g} must be at least 0 and below warn {self.warn:g}, "
+                              "or the 'warn' state could never be left")
+        if self.min_duration_s < 0:
+            raise ConfigError(f"min_duration_s {self.min_duration_s:g} must be at least 0")
 
     def update(self, t: np.ndarray, upper: np.ndarray, valid: np.ndarray) -> list[tuple[float, int, int, int]]:
         """Feed samples; returns the changes as ``(time, index in this chunk, from, to)``."""

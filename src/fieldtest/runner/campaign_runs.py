@@ -242,12 +242,30 @@ def load_coefficients(path: Path, *, strict: bool = False) -> dict:
     return doc
 
 
-def predict_campaign(raw: Path, out: Path, *, coefficients: dict, warning_level: float = 0.6,
-                     limit: float = 0.8, memory_mb: float = 1024.0, **kwargs) -> list[RunOutcome]:
-    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``,
-    with the coefficients :func:`load_coefficients` read, each run within ``memory_mb``."""
-    doc = coefficients
-    params = PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
-                                   predict=PredictParams(coefficients=doc, warning_level=warning_level, limit=limit))
+def predict_params(coefficients: dict, *, warning_level: float = 0.6, limit: float = 0.8,
+                   memory_mb: float = 1024.0) -> PredictPipelineParams:
+    """The parameters of `fieldtest predict`: the coefficients :func:`load_coefficients` read, the
+    two levels of |D̂|, and the memory each run may take.
+
+    Raises
+    ------
+    ConfigError
+        A level is not positive, or the warning level is not below the limit.
+    """
+    from pydantic import ValidationError
+
+    from fieldtest.io.runconfig import _format_error
+
+    try:
+        return PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
+                                     predict=PredictParams(coefficients=coefficients, warning_level=warning_level,
+                                                           limit=limit))
+    except ValidationError as exc:
+        raise ConfigError("; ".join(_format_error(e, PredictParams) for e in exc.errors())) from exc
+
+
+def predict_campaign(raw: Path, out: Path, *, params: PredictPipelineParams, **kwargs) -> list[RunOutcome]:
+    """`fieldtest predict`: D̂ from posture alone for every run folder under ``raw``, with
+    :func:`predict_params`."""
     return process_campaign(raw, out, campaign=False, params=params, pipeline=registry.PREDICT_STAGES, **kwargs)
 

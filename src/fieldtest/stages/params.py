@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Section(BaseModel):
@@ -74,6 +74,12 @@ class PredictParams(_Section):
     limit: float = Field(0.8, gt=0)
     sync: SyncParams = SyncParams()
     filter: FilterParams = FilterParams()
+
+    @model_validator(mode="after")
+    def _levels_in_order(self) -> PredictParams:
+        if not self.warning_level < self.limit:
+            raise ValueError(f"warning_level {self.warning_level:g} must be below limit {self.limit:g}")
+        return self
 
 
 class PipelineParams(_Section):
