@@ -157,3 +157,29 @@ def test_case_names():
     assert case("A").peaks_ms == (30.0, 30.0) and case("B").peaks_ms == (25.0, -25.0)
     with pytest.raises(ValueError, match="is not 'A' or 'B'"):
         case("C")
+
+
+def test_a_low_limit_gets_its_critical_wind_below_the_weakest_gust_searched():
+    """A limit reached by a 1 m/s gust used to end the root search in a ValueError (and the
+    command in a traceback); the root now lies below it, and it is a root."""
+    from fieldtest.sim.cwc import characteristic_wind_curve, peak_D
+
+    veh = load_vehicle(DEFAULT_DIR / "crh380a.toml")
+    [point] = characteristic_wind_curve(veh, np.array([350.0]), limit=0.01)
+    assert 0.0 < point.critical_wind_ms < 1.0
+    assert peak_D(veh, train_speed_kmh=350.0, gust_peak_ms=point.critical_wind_ms) == pytest.approx(0.01, abs=5e-4)
+
+
+@pytest.mark.parametrize(("option", "says"), [
+    (["--duration-s", "-5"], "duration_s: Input should be greater than or equal to 5 (got -5.0)"),
+    (["--speed-kmh", "0"], "speed_kmh: Input should be greater than 0 (got 0.0)"),
+])
+def test_simulate_options_out_of_range_are_usage_errors_before_anything_is_written(tmp_path, option, says):
+    from click.testing import CliRunner
+
+    from fieldtest.cli.main import cli
+
+    result = CliRunner().invoke(cli, ["simulate", str(tmp_path / "sim"), *option])
+    assert result.exit_code == 2, result.output
+    assert says in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "sim").exists()

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import click
 
-from fieldtest.cli.common import CONTEXT_SETTINGS, handle_errors, json_option, vehicles_option, verbose_option
+from fieldtest.cli.common import (
+    CONTEXT_SETTINGS,
+    handle_errors,
+    json_option,
+    usage_errors,
+    vehicles_option,
+    verbose_option,
+)
 from fieldtest.cli.main import cli
 
 FORMAT_CHOICES = ("csv", "csv-eu", "parquet", "tdms", "mdf4")
@@ -45,14 +52,12 @@ def simulate(out_dir: Path, scenario_file: Path | None, case: str, speed_kmh: fl
       fieldtest simulate /tmp/sim --case B --leeward left --vehicle crh2-paper
       fieldtest simulate data/raw/sample --scenario configs/scenarios/sample.toml
     """
-    from fieldtest.runner.simulate import load_campaign, simulate_to
-    from fieldtest.sim.scenario import Scenario
+    from fieldtest.runner.simulate import load_campaign, scenario_of, simulate_to
 
-    if scenario_file is not None:
-        runs = load_campaign(scenario_file)
-    else:
-        runs = [(Scenario(run_id=run_id, case=case, speed_kmh=speed_kmh, duration_s=duration_s, vehicle=vehicle,
-                          seed=seed, leeward_side=leeward, artefacts={"pulse": pulse}), fmt)]
+    options = {"run_id": run_id, "case": case, "speed_kmh": speed_kmh, "duration_s": duration_s, "vehicle": vehicle,
+               "seed": seed, "leeward_side": leeward, "artefacts": {"pulse": pulse}}
+    with usage_errors():  # a bad scenario file or option, before anything is written
+        runs = load_campaign(scenario_file) if scenario_file is not None else [(scenario_of(options), fmt)]
     written = []
     for scenario, run_fmt in runs:
         folder = simulate_to(scenario, out_dir, fmt=run_fmt, vehicles_dirs=vehicles_dirs)
@@ -69,7 +74,8 @@ def simulate(out_dir: Path, scenario_file: Path | None, case: str, speed_kmh: fl
 
 @cli.command(context_settings=CONTEXT_SETTINGS)
 @click.option("--vehicle", required=True, help="Vehicle name or path to a vehicle file.")
-@click.option("--limit", type=float, default=0.8, show_default=True, help="Limit of |D|.")
+@click.option("--limit", type=click.FloatRange(min=0, min_open=True), default=0.8, show_default=True,
+              help="Limit of |D|.")
 @click.option("--speeds-kmh", default="100:350:25", show_default=True, help="START:STOP:STEP of train speeds.")
 @click.option("--wind-angle-deg", type=float, default=0.0, show_default=True, help="Wind angle from the track normal.")
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("."), show_default=True,

@@ -38,14 +38,25 @@ def load_campaign(path: Path) -> list[tuple[Scenario, str]]:
         fmt = merged.pop("format", "csv")
         if fmt not in FORMATS:
             raise ConfigError(f"runs[{i}].format {fmt!r} is not one of {FORMATS}", file=str(path))
-        try:
-            out.append((Scenario.model_validate(merged), fmt))
-        except ValidationError as exc:
-            msg = "; ".join(_format_error(e, Scenario) for e in exc.errors())
-            raise ConfigError(f"runs[{i}]: {msg}", file=str(path)) from exc
+        out.append((scenario_of(merged, where=f"runs[{i}]: ", file=str(path)), fmt))
     if not out:
         raise ConfigError("has no [[runs]]", file=str(path))
     return out
+
+
+def scenario_of(values: dict, *, where: str = "", file: str | None = None) -> Scenario:
+    """A :class:`Scenario` from ``values`` (a scenario file's run, or the command's options).
+
+    Raises
+    ------
+    ConfigError
+        A value does not fit the scenario schema (each named, with what it got).
+    """
+    try:
+        return Scenario.model_validate(values)
+    except ValidationError as exc:
+        msg = "; ".join(_format_error(e, Scenario) for e in exc.errors())
+        raise ConfigError(f"{where}{msg}", file=file) from exc
 
 
 def write_simulation(sim: SimulatedRun, out_dir: Path, *, fmt: str, vehicle_ref: str, epoch: dt.datetime = EPOCH) -> Path:

@@ -47,6 +47,12 @@ def characteristic_wind_curve(vehicle: Vehicle, speeds_kmh: np.ndarray, *, limit
         if top < limit:
             out.append(CwcPoint(float(speed), None, top))
             continue
-        w = optimize.brentq(f, 1.0, ceiling_ms, xtol=0.01)
+        floor = 1.0  # the weakest gust searched; a limit that low is reached by a weaker one
+        if f(floor) >= 0:
+            floor = 0.0
+            if f(floor) >= 0:  # reached in still air
+                out.append(CwcPoint(float(speed), 0.0, top))
+                continue
+        w = optimize.brentq(f, floor, ceiling_ms, xtol=0.01)
         out.append(CwcPoint(float(speed), float(w), top))
     return out
