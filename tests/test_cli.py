@@ -172,3 +172,25 @@ def test_output_into_a_pipe_whose_reader_has_gone_ends_quietly_with_141(tmp_path
         os.close(write)
     assert proc.returncode == 141, proc.stderr
     assert proc.stderr == ""
+
+
+def test_an_unexpected_error_is_one_line_and_its_traceback_comes_with_verbose(tmp_path, monkeypatch):
+    """No traceback without --verbose, even for a bug: any error that is not fieldtest's own
+    becomes one line that says what it is and how to see more."""
+    import fieldtest.runner.lock as lock
+
+    raw, out = tmp_path / "raw", tmp_path / "out"
+    write_simple_run(raw / "R01", "csv", duration_s=3.0)
+    assert CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "report.pdf=false"]).exit_code == 0
+
+    def broken(root):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(lock, "verify", broken)
+    result = CliRunner().invoke(cli, ["verify", str(out)])
+    assert result.exit_code == 1
+    assert result.output == ("Error: internal error (RuntimeError: a bug); run the command again with --verbose for "
+                             "the traceback, and report it\n")
+    result = CliRunner().invoke(cli, ["verify", str(out), "--verbose"])
+    assert result.exit_code == 1
+    assert "Traceback (most recent call last)" in result.stderr and 'raise RuntimeError("a bug")' in result.stderr

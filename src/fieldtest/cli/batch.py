@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from fieldtest.cli.common import CONTEXT_SETTINGS, json_option, verbose_option
+from fieldtest.cli.common import CONTEXT_SETTINGS, handle_errors, json_option, verbose_option
 from fieldtest.cli.main import cli
 
 
@@ -16,6 +16,7 @@ from fieldtest.cli.main import cli
 @click.argument("batch_file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @json_option
 @verbose_option
+@handle_errors
 def batch(batch_file: Path, as_json: bool, verbose: bool) -> None:
     """Reprocess every campaign listed in BATCH_FILE, only what changed.
 

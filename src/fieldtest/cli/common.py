@@ -46,7 +46,8 @@ def quiet_libraries(verbose: bool) -> Iterator[None]:
 
 
 def handle_errors(func: Callable) -> Callable:
-    """Turn fieldtest errors into ``Error: ...`` and exit 1; tracebacks only with --verbose."""
+    """Turn fieldtest errors, and any other error, into one ``Error: ...`` line and exit 1;
+    tracebacks only with --verbose."""
 
     @wraps(func)
     def wrapper(*args, **kwargs):
@@ -70,6 +71,13 @@ def handle_errors(func: Callable) -> Callable:
             if verbose:
                 traceback.print_exc()
             raise click.ClickException(f"{type(exc).__name__}: {exc}") from exc
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise  # click's own: a usage error, an exit status, Ctrl-C
+        except Exception as exc:  # a bug in fieldtest: one line, and the traceback with --verbose
+            if verbose:
+                traceback.print_exc()
+            raise click.ClickException(f"internal error ({type(exc).__name__}: {exc}); run the command again with "
+                                       "--verbose for the traceback, and report it") from exc
 
     return wrapper
 

@@ -15,6 +15,7 @@ _NAMES = ("run-toml", "vehicle", "results", "coefficients")
 
 @cli.command(context_settings=CONTEXT_SETTINGS)
 @click.argument("name", type=click.Choice(_NAMES))
+@handle_errors
 def schema(name: str) -> None:
     """Print the JSON Schema of NAME: run.toml, a vehicle file, results.json or coefficients.json.
 
