@@ -93,7 +93,7 @@ def upstream_inputs(upstream: dict[str, dict[str, str]]) -> dict[str, str]:
 
 
 def decide(stage: Stage, entry: dict | None, ctx: RunContext, upstream: dict[str, dict[str, str]],
-            params: dict, *, forced: bool) -> tuple[str | None, dict[str, str] | None, dict]:
+           params: dict, *, forced: bool) -> tuple[str | None, dict[str, str] | None, dict]:
     """Why ``stage`` must run (``None``: its lock record holds), and the fingerprints of its raw
     inputs (ingest's; ``None`` for a stage whose inputs are what the stages before it wrote)."""
     if stage.name == "ingest":
