@@ -98,7 +98,9 @@ def test_a_signal_stops_cleanly_with_its_exit_code(tmp_path, sig, code):
     proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
-    assert err.strip().splitlines()[-1].startswith("fieldtest: ") and "Traceback" not in err
+    said = {"SIGINT": "interrupted (Ctrl-C)", "SIGTERM": "stopped (SIGTERM)"}[sig]
+    assert err.strip().splitlines()[-1] == (f"fieldtest: {said}; the runs that finished are complete, the rest run "
+                                            "again on the next invocation") and "Traceback" not in err
     assert not list(out.rglob(".*.tmp*"))  # the interrupted write removed its temporary file
     again = subprocess.run([*cmd, "--json"], env=env, capture_output=True, text=True)
     assert again.returncode == 0, again.stderr

@@ -192,6 +192,7 @@ unit = "mm"
     monitor.send_signal(signal.SIGTERM)
     _, err = monitor.communicate(timeout=60)
     assert monitor.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "fieldtest: stopped (SIGTERM)"  # a monitor has no runs to keep
     summary = json.loads(Path(f"{out}.summary.json").read_text())
     events = summary["events"]
     alarms = [(e["epoch"], e["t"]) for e in events if e["to"] == "alarm"]
@@ -414,3 +415,12 @@ def test_a_log_without_the_time_column_in_its_header_says_so(tmp_path):
     with pytest.raises(IngestError, match=r"no header line with the time column 't' in its first 50 lines .*"
                                           r"Check time, delimiter and skip_rows"):
         feed.poll()
+
+
+def test_a_log_that_does_not_exist_yet_is_named_with_the_way_to_wait_for_it(tmp_path):
+    from fieldtest.errors import IngestError
+    from fieldtest.io.follow import FileFollower
+
+    with pytest.raises(IngestError, match="notyet.csv: does not exist. For a log the logger has yet to create, give "
+                                          "the folder it writes into as SOURCE"):
+        FileFollower(tmp_path / "notyet.csv")

@@ -30,6 +30,17 @@ def _terminate(signum, frame):
     raise Terminated
 
 
+def _kept(argv: list[str]) -> str:
+    """What an interrupted command keeps, for its one line: a command that processes runs keeps
+    those that finished; any other (a monitor, whose summary is written) has just stopped."""
+    from fieldtest.runner.registry import STAGE_NAMES
+
+    command = next((a for a in argv if not a.startswith("-")), "")
+    if command in ("run", "predict", "batch", *STAGE_NAMES):
+        return "; the runs that finished are complete, the rest run again on the next invocation"
+    return ""
+
+
 class FieldtestGroup(click.Group):
     """The command group. With ``--json`` anywhere on the line, usage errors come out as JSON too.
 
@@ -74,14 +85,12 @@ class FieldtestGroup(click.Group):
             sys.exit(exc.exit_code)
         except click.Abort as exc:
             if isinstance(exc.__cause__, KeyboardInterrupt):
-                click.echo("fieldtest: interrupted (Ctrl-C); the runs that finished are complete, the rest run "
-                           "again on the next invocation", err=True)
+                click.echo(f"fieldtest: interrupted (Ctrl-C){_kept(argv)}", err=True)
                 sys.exit(130)
             click.echo("Aborted!", err=True)
             sys.exit(1)
         except Terminated:
-            click.echo("fieldtest: stopped (SIGTERM); the runs that finished are complete, the rest run again on "
-                       "the next invocation", err=True)
+            click.echo(f"fieldtest: stopped (SIGTERM){_kept(argv)}", err=True)
             sys.exit(143)
         finally:
             signal.signal(signal.SIGTERM, previous)

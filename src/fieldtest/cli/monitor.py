@@ -28,7 +28,8 @@ def _source(source: str, run_toml: Path | None, replay: Path | None):
         folder = here if here.is_dir() else here.parent
         run_toml = folder / RUN_FILE
     if not run_toml.is_file():
-        raise ConfigError("no run.toml describes this log", file=str(run_toml),
+        missing = "" if source == "-" or Path(source).exists() else f" (and {source} does not exist, yet or at all)"
+        raise ConfigError(f"no run.toml describes this log{missing}", file=str(run_toml),
                           hint="Pass --run-toml FILE: a run.toml whose [sources.posture] section describes the log.")
     return load_run_config(run_toml.parent) if run_toml.name == RUN_FILE else _config_file(run_toml), Path(source)
 

@@ -74,6 +74,10 @@ class FileFollower:
     """A growing file at ``path``; by default from its current end (``from_start`` reads it all)."""
 
     def __init__(self, path: Path, *, from_start: bool = False) -> None:
+        if not path.exists():
+            raise IngestError("does not exist", file=str(path),
+                              hint="For a log the logger has yet to create, give the folder it writes into as SOURCE: "
+                                   "the monitor takes each new file there")
         if not path.is_file():
             raise IngestError("is not a file the monitor can follow", file=str(path))
         self.path = path
