@@ -14,6 +14,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from fieldtest.core.signals import SOURCES, required_signals, signals_for
 from fieldtest.errors import ConfigError, IngestError
 from fieldtest.io.suggest import did_you_mean
+from fieldtest.io.validation import problems
 
 RUN_FILE = "run.toml"
 
@@ -177,37 +178,6 @@ class RunConfig(_Strict):
         return [s for s in required_signals(source) if s not in self.sources[source].channels]
 
 
-def _format_error(err: dict, model: type[BaseModel]) -> str:
-    loc = ".".join(str(p) for p in err["loc"])
-    if err["type"] == "extra_forbidden":
-        key = str(err["loc"][-1])
-        fields = _fields_at(model, err["loc"][:-1])
-        return f"unknown key {loc!r}. {did_you_mean(key, fields)}"
-    if err["type"] == "missing":
-        return f"missing required key {loc!r}"
-    msg = err["msg"].removeprefix("Value error, ")
-    value = err.get("input")
-    shown = "" if isinstance(value, dict) or value is None else f" (got {value!r})"
-    return f"{loc}: {msg}{shown}" if loc else msg
-
-
-def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
-    """Field names of the model nested at ``loc`` (for 'did you mean' on unknown keys)."""
-    current: type[BaseModel] = model
-    for part in loc:
-        if isinstance(part, int) or current is None:
-            continue
-        field = current.model_fields.get(str(part))
-        if field is None:
-            # a dict key such as a source or signal name: step into the dict's value model
-            continue
-        ann = field.annotation
-        args = getattr(ann, "__args__", ())
-        nxt = next((a for a in (ann, *args) if isinstance(a, type) and issubclass(a, BaseModel)), None)
-        current = nxt or current
-    return list(current.model_fields)
-
-
 def parse_run_config(text: str, *, file: str = RUN_FILE) -> RunConfig:
     """Parse and validate the text of a run.toml.
 
@@ -223,8 +193,7 @@ def parse_run_config(text: str, *, file: str = RUN_FILE) -> RunConfig:
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
-        problems = [_format_error(e, RunConfig) for e in exc.errors()]
-        raise ConfigError("; ".join(problems), file=file) from exc
+        raise ConfigError(problems(exc, RunConfig), file=file) from exc
 
 
 def read_toml(path: Path) -> dict:

@@ -10,8 +10,9 @@ from pydantic import ValidationError
 from fieldtest.core.vehicle import Vehicle
 from fieldtest.data import data_path
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error, read_toml
+from fieldtest.io.runconfig import read_toml
 from fieldtest.io.suggest import did_you_mean
+from fieldtest.io.validation import problems
 
 #: The vehicles that ship inside the package.
 DEFAULT_DIR = data_path("vehicles")
@@ -39,7 +40,7 @@ def load_vehicle(path: Path) -> Vehicle:
     try:
         return Vehicle.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError("; ".join(_format_error(e, Vehicle) for e in exc.errors()), file=str(path)) from exc
+        raise ConfigError(problems(exc, Vehicle), file=str(path)) from exc
 
 
 def resolve_vehicle(name: str, *, search: tuple[Path, ...] = (), relative_to: Path | None = None) -> Path:

@@ -25,8 +25,9 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fieldtest.errors import BusyError, ConfigError, FieldtestError
-from fieldtest.io.runconfig import _format_error, read_toml
+from fieldtest.io.runconfig import read_toml
 from fieldtest.io.store import write_json
+from fieldtest.io.validation import problems
 from fieldtest.runner.campaign_runs import check_out_dir, process_campaign
 from fieldtest.runner.log import CampaignLog, outcome_line
 from fieldtest.runner.outlock import out_lock
@@ -57,7 +58,7 @@ def load_batch(path: Path) -> BatchFile:
     try:
         batch = BatchFile.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError("; ".join(_format_error(e, BatchFile) for e in exc.errors()), file=str(path)) from exc
+        raise ConfigError(problems(exc, BatchFile), file=str(path)) from exc
     base = path.resolve().parent
     fix = lambda p: p if p is None else (p if p.is_absolute() else base / p).resolve()  # noqa: E731
     return BatchFile(summary=fix(batch.summary), campaigns=[

@@ -254,14 +254,14 @@ def predict_params(coefficients: dict, *, warning_level: float = 0.6, limit: flo
     """
     from pydantic import ValidationError
 
-    from fieldtest.io.runconfig import _format_error
+    from fieldtest.io.validation import problems
 
     try:
         return PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
                                      predict=PredictParams(coefficients=coefficients, warning_level=warning_level,
                                                            limit=limit))
     except ValidationError as exc:
-        raise ConfigError("; ".join(_format_error(e, PredictParams) for e in exc.errors())) from exc
+        raise ConfigError(problems(exc, PredictParams)) from exc
 
 
 def predict_campaign(raw: Path, out: Path, *, params: PredictPipelineParams, **kwargs) -> list[RunOutcome]:

@@ -15,9 +15,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fieldtest.errors import ConfigError
 from fieldtest.data import data_path
-from fieldtest.io.runconfig import _format_error, campaign_folder, read_toml
+from fieldtest.errors import ConfigError
+from fieldtest.io.runconfig import campaign_folder, read_toml
+from fieldtest.io.validation import problems
 from fieldtest.stages.params import Params
 
 PIPELINE_FILE = data_path("params.toml")
@@ -88,4 +89,4 @@ def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | No
         return Params.model_validate(merged), sources
     except ValidationError as exc:
         where = ", ".join(sources) or "parameters"
-        raise ConfigError("; ".join(_format_error(e, Params) for e in exc.errors()), file=where) from exc
+        raise ConfigError(problems(exc, Params), file=where) from exc

@@ -8,8 +8,9 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from fieldtest.errors import ConfigError
-from fieldtest.io.runconfig import _format_error, read_toml
+from fieldtest.io.runconfig import read_toml
 from fieldtest.io.store import write_json
+from fieldtest.io.validation import problems
 from fieldtest.io.vehicles import load_vehicle, resolve_vehicle, search_path
 from fieldtest.io.writers import FORMATS, SourceData, write_run
 from fieldtest.sim.scenario import Scenario, SimulatedRun, simulate_run
@@ -55,8 +56,7 @@ def scenario_of(values: dict, *, where: str = "", file: str | None = None) -> Sc
     try:
         return Scenario.model_validate(values)
     except ValidationError as exc:
-        msg = "; ".join(_format_error(e, Scenario) for e in exc.errors())
-        raise ConfigError(f"{where}{msg}", file=file) from exc
+        raise ConfigError(f"{where}{problems(exc, Scenario)}", file=file) from exc
 
 
 def write_simulation(sim: SimulatedRun, out_dir: Path, *, fmt: str, vehicle_ref: str, epoch: dt.datetime = EPOCH) -> Path:
