@@ -75,3 +75,13 @@ def test_the_api_walkthrough_runs(tmp_path, monkeypatch):
     assert all(o.ok for o in namespace["outcomes"])
     assert namespace["fits"].loc[("D3", "C_per_deg"), "estimate"] == namespace["d3"]["C_per_deg"]
     assert (tmp_path / "reports" / "notebook" / "R03-D3.png").stat().st_size > 10_000
+
+
+def test_open_names_what_is_wrong_with_the_folder(tmp_path):
+    import fieldtest
+    from fieldtest.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="missing: is not a folder"):
+        fieldtest.open(tmp_path / "missing")
+    with pytest.raises(ConfigError, match="holds no results.json of a run"):
+        fieldtest.open(tmp_path)

@@ -94,9 +94,11 @@ def open(out: StrPath) -> Campaign:  # noqa: A001 - fieldtest.open mirrors the b
     Raises
     ------
     ConfigError
-        When the folder holds no run's results.json.
+        When the folder is missing or holds no run's results.json.
     """
     root = Path(out)
+    if not root.is_dir():
+        raise ConfigError("is not a folder", file=str(root))
     runs = sorted(p.parent for p in root.glob("*/results.json"))
     if not runs:
         raise ConfigError("holds no results.json of a run; process a campaign into it first", file=str(root))
