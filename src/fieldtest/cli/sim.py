@@ -52,12 +52,14 @@ def simulate(out_dir: Path, scenario_file: Path | None, case: str, speed_kmh: fl
       fieldtest simulate /tmp/sim --case B --leeward left --vehicle crh2-paper
       fieldtest simulate data/raw/sample --scenario configs/scenarios/sample.toml
     """
-    from fieldtest.runner.simulate import load_campaign, scenario_of, simulate_to
+    from fieldtest.io.validation import validated
+    from fieldtest.runner.simulate import load_campaign, simulate_to
+    from fieldtest.sim.scenario import Scenario
 
     options = {"run_id": run_id, "case": case, "speed_kmh": speed_kmh, "duration_s": duration_s, "vehicle": vehicle,
                "seed": seed, "leeward_side": leeward, "artefacts": {"pulse": pulse}}
     with usage_errors():  # a bad scenario file or option, before anything is written
-        runs = load_campaign(scenario_file) if scenario_file is not None else [(scenario_of(options), fmt)]
+        runs = load_campaign(scenario_file) if scenario_file is not None else [(validated(Scenario, options), fmt)]
     written = []
     for scenario, run_fmt in runs:
         folder = simulate_to(scenario, out_dir, fmt=run_fmt, vehicles_dirs=vehicles_dirs)

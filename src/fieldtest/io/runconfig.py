@@ -9,12 +9,12 @@ import zoneinfo
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from fieldtest.core.signals import SOURCES, required_signals, signals_for
 from fieldtest.errors import ConfigError, IngestError
 from fieldtest.io.suggest import did_you_mean
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 
 RUN_FILE = "run.toml"
 
@@ -190,10 +190,7 @@ def parse_run_config(text: str, *, file: str = RUN_FILE) -> RunConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"is not valid TOML: {exc}", file=file) from exc
-    try:
-        return RunConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(problems(exc, RunConfig), file=file) from exc
+    return validated(RunConfig, data, file=file)
 
 
 def read_toml(path: Path) -> dict:

@@ -4,9 +4,23 @@ scenario and batch files, parameters)."""
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 from pydantic import BaseModel, ValidationError
 
+from fieldtest.errors import ConfigError
 from fieldtest.io.suggest import did_you_mean
+
+Model = TypeVar("Model", bound=BaseModel)
+
+
+def validated(model: type[Model], data: dict, *, file: str | None = None, prefix: str = "") -> Model:
+    """``model`` validated from ``data``, or a ConfigError that names ``file`` and, after
+    ``prefix``, every problem (:func:`problems`)."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(prefix + problems(exc, model), file=file) from exc
 
 
 def problems(exc: ValidationError, model: type[BaseModel]) -> str:

@@ -5,14 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from pydantic import ValidationError
-
 from fieldtest.core.vehicle import Vehicle
 from fieldtest.data import data_path
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import read_toml
 from fieldtest.io.suggest import did_you_mean
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 
 #: The vehicles that ship inside the package.
 DEFAULT_DIR = data_path("vehicles")
@@ -37,10 +35,7 @@ def load_vehicle(path: Path) -> Vehicle:
         When the file cannot be read, is not TOML, or does not match the schema.
     """
     data = read_toml(path)
-    try:
-        return Vehicle.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(problems(exc, Vehicle), file=str(path)) from exc
+    return validated(Vehicle, data, file=str(path))
 
 
 def resolve_vehicle(name: str, *, search: tuple[Path, ...] = (), relative_to: Path | None = None) -> Path:

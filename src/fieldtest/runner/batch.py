@@ -22,12 +22,12 @@ import datetime as dt
 import time
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from fieldtest.errors import BusyError, ConfigError, FieldtestError
 from fieldtest.io.runconfig import read_toml
 from fieldtest.io.store import write_json
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 from fieldtest.runner.campaign_runs import check_out_dir, process_campaign
 from fieldtest.runner.log import CampaignLog, outcome_line
 from fieldtest.runner.outlock import out_lock
@@ -55,10 +55,7 @@ class BatchFile(BaseModel):
 def load_batch(path: Path) -> BatchFile:
     """Parse a batch file; relative paths are taken from its folder."""
     data = read_toml(path)
-    try:
-        batch = BatchFile.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(problems(exc, BatchFile), file=str(path)) from exc
+    batch = validated(BatchFile, data, file=str(path))
     base = path.resolve().parent
     fix = lambda p: p if p is None else (p if p.is_absolute() else base / p).resolve()  # noqa: E731
     return BatchFile(summary=fix(batch.summary), campaigns=[

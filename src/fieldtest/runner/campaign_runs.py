@@ -252,16 +252,12 @@ def predict_params(coefficients: dict, *, warning_level: float = 0.6, limit: flo
     ConfigError
         A level is not positive, or the warning level is not below the limit.
     """
-    from pydantic import ValidationError
+    from fieldtest.io.validation import validated
 
-    from fieldtest.io.validation import problems
-
-    try:
-        return PredictPipelineParams(pipeline=PipelineParams(memory_mb=memory_mb),
-                                     predict=PredictParams(coefficients=coefficients, warning_level=warning_level,
-                                                           limit=limit))
-    except ValidationError as exc:
-        raise ConfigError(problems(exc, PredictParams)) from exc
+    return PredictPipelineParams(
+        pipeline=validated(PipelineParams, {"memory_mb": memory_mb}),
+        predict=validated(PredictParams, {"coefficients": coefficients, "warning_level": warning_level,
+                                          "limit": limit}))
 
 
 def predict_campaign(raw: Path, out: Path, *, params: PredictPipelineParams, **kwargs) -> list[RunOutcome]:

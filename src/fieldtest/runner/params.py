@@ -13,12 +13,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
 from fieldtest.data import data_path
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import campaign_folder, read_toml
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 from fieldtest.stages.params import Params
 
 PIPELINE_FILE = data_path("params.toml")
@@ -85,8 +83,4 @@ def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | No
     for text in overrides:
         merged = _merge(merged, parse_override(text))
         sources.append(f"--set {text}")
-    try:
-        return Params.model_validate(merged), sources
-    except ValidationError as exc:
-        where = ", ".join(sources) or "parameters"
-        raise ConfigError(problems(exc, Params), file=where) from exc
+    return validated(Params, merged, file=", ".join(sources) or "parameters"), sources

@@ -5,12 +5,10 @@ from __future__ import annotations
 import datetime as dt
 from pathlib import Path
 
-from pydantic import ValidationError
-
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import read_toml
 from fieldtest.io.store import write_json
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 from fieldtest.io.vehicles import load_vehicle, resolve_vehicle, search_path
 from fieldtest.io.writers import FORMATS, SourceData, write_run
 from fieldtest.sim.scenario import Scenario, SimulatedRun, simulate_run
@@ -39,24 +37,10 @@ def load_campaign(path: Path) -> list[tuple[Scenario, str]]:
         fmt = merged.pop("format", "csv")
         if fmt not in FORMATS:
             raise ConfigError(f"runs[{i}].format {fmt!r} is not one of {FORMATS}", file=str(path))
-        out.append((scenario_of(merged, where=f"runs[{i}]: ", file=str(path)), fmt))
+        out.append((validated(Scenario, merged, file=str(path), prefix=f"runs[{i}]: "), fmt))
     if not out:
         raise ConfigError("has no [[runs]]", file=str(path))
     return out
-
-
-def scenario_of(values: dict, *, where: str = "", file: str | None = None) -> Scenario:
-    """A :class:`Scenario` from ``values`` (a scenario file's run, or the command's options).
-
-    Raises
-    ------
-    ConfigError
-        A value does not fit the scenario schema (each named, with what it got).
-    """
-    try:
-        return Scenario.model_validate(values)
-    except ValidationError as exc:
-        raise ConfigError(f"{where}{problems(exc, Scenario)}", file=file) from exc
 
 
 def write_simulation(sim: SimulatedRun, out_dir: Path, *, fmt: str, vehicle_ref: str, epoch: dt.datetime = EPOCH) -> Path:
