@@ -214,6 +214,14 @@ def test_a_cut_short_rerun_leaves_results_marked_running(tmp_path):
     assert doc["status"] == "ok" and "running_since_stage" not in doc
 
 
+def _flip_one_byte_keeping_size_and_mtime(path):
+    st = path.stat()
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01  # one flipped byte, the same size
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the same mtime
+
+
 def test_verify_finds_an_artefact_corrupted_with_its_size_and_mtime_kept(tmp_path):
     from fieldtest.runner.run import process_run
     from fieldtest.stages.params import Params, ReportParams
@@ -222,23 +230,10 @@ def test_verify_finds_an_artefact_corrupted_with_its_size_and_mtime_kept(tmp_pat
     out = tmp_path / "out"
     assert process_run(run, out, params=Params(report=ReportParams(pdf=False))).ok
     assert CliRunner().invoke(cli, ["verify", str(out)]).exit_code == 0
-    target = out / "R1" / "filter" / "filtered.parquet"
-    st = target.stat()
-    data = bytearray(target.read_bytes())
-    data[len(data) // 2] ^= 0xFF  # one flipped byte, same size
-    target.write_bytes(bytes(data))
-    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the same mtime
+    _flip_one_byte_keeping_size_and_mtime(out / "R1" / "filter" / "filtered.parquet")
     result = CliRunner().invoke(cli, ["verify", str(out)])
     assert result.exit_code == 1
     assert "R1: filter/filtered.parquet: differs from what filter wrote (sha256)" in result.output
-
-
-def _flip_one_byte_keeping_size_and_mtime(path):
-    st = path.stat()
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0x01
-    path.write_bytes(bytes(data))
-    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def test_verify_checks_the_campaigns_coefficients_and_never_passes_a_folder_without_lock_records(tmp_path):

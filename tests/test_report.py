@@ -188,15 +188,17 @@ def test_report_command_rebuilds_identically_but_for_the_timestamp(sim_campaign,
     before = (out / "PULSE" / "report.html").read_text()
     lock_path = out / "PULSE" / "fieldtest.lock.json"
     lock_before = json.loads(lock_path.read_text())
-    stage_outputs = {k: v for k, v in hashes(out / "PULSE").items()
-                     if k.endswith((".parquet", ".json")) and k != "fieldtest.lock.json"}
+    def stage_outputs():  # the tables and JSON of the stages, without the lock record
+        return {k: v for k, v in hashes(out / "PULSE").items()
+                if k.endswith((".parquet", ".json")) and k != "fieldtest.lock.json"}
+
+    before_outputs = stage_outputs()
     result = CliRunner().invoke(cli, ["report", str(out), "--no-pdf"])
     assert result.exit_code == 0, result.output
     after = (out / "PULSE" / "report.html").read_text()
     stamp = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00")
     assert stamp.sub("T", before) == stamp.sub("T", after)
-    assert {k: v for k, v in hashes(out / "PULSE").items()
-            if k.endswith((".parquet", ".json")) and k != "fieldtest.lock.json"} == stage_outputs
+    assert stage_outputs() == before_outputs
     lock_after = json.loads(lock_path.read_text())
     html_print = lock_after["stages"]["report"]["outputs"].pop("report.html")
     assert html_print["sha256"] == "sha256:" + hashes(out / "PULSE")["report.html"]

@@ -42,8 +42,10 @@ def report(out: Path, pdf: bool, wait: bool, verbose: bool) -> None:
         raise click.UsageError(f"{out} holds no run results (no results.json in it or in a folder in it); "
                                "run `fieldtest run` first")
     with out_lock(out.parent if one_run else out, wait=wait):  # the OUT that `fieldtest run` writes
-        for root, stage, build in [*((r, "report", build_run_report) for r in runs),
-                                   *([(out, "campaign", build_campaign_report)] if campaign else [])]:
+        rebuilds = [(root, "report", build_run_report) for root in runs]
+        if campaign:
+            rebuilds.append((out, "campaign", build_campaign_report))
+        for root, stage, build in rebuilds:
             written = build(root, pdf=pdf)
             lock = RunLock(root)
             lock.rewrote(stage, written)

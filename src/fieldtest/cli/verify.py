@@ -36,13 +36,13 @@ def verify(out: Path, as_json: bool, verbose: bool) -> None:
     # report), or, when OUT is one run's folder, that run's
     runs = {p.parent.name: p.parent for p in sorted(out.glob(f"*/{LOCK_FILE}"))}
     own = (out / LOCK_FILE).is_file()
+    campaign = verify_run(out) if own and runs else None
     if own and not runs:
-        runs[out.name] = out
+        runs = {out.name: out}
     if not runs:  # the wrong folder must never pass as verified
         raise click.UsageError(f"{out} holds no lock record ({LOCK_FILE}, its own or in a folder in it), so "
                                "there is nothing to verify; give the OUT of `fieldtest run`, or one run's folder in it")
     bad = {k: v for k, v in ((name, verify_run(root)) for name, root in runs.items()) if v}
-    campaign = verify_run(out) if own and out not in runs.values() else None
     if as_json:
         click.echo(json.dumps({"runs": len(runs), "campaign": campaign is not None,
                                "differ": {k: [{"artefact": a, "problem": p} for a, p in v] for k, v in bad.items()},
