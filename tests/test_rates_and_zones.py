@@ -41,10 +41,14 @@ def _process(run, out):
     return outcome, json.loads((out / run.name / "results.json").read_text())
 
 
-@pytest.mark.parametrize(("rate_hz", "drop"), [(100.0, 0.02), (50.0, 0.0)])
-def test_a_camera_at_its_own_rate_is_processed_in_full(tmp_path, rate_hz, drop):
+@pytest.mark.parametrize(("rate_hz", "drop", "resolution_s"), [(100.0, 0.02, None), (50.0, 0.0, None),
+                                                             (30.0, 0.02, 1e-3)])
+def test_a_camera_at_its_own_rate_is_processed_in_full(tmp_path, rate_hz, drop, resolution_s):
+    """Also a 30 fps camera that stamps its frames in whole milliseconds: 33, 33 and 34 ms apart."""
     rng = np.random.default_rng(3)
     t = np.arange(int(DURATION_S * rate_hz)) / rate_hz
+    if resolution_s:
+        t = np.round(t / resolution_s) * resolution_s
     keep = np.ones(t.size, dtype=bool)
     keep[1:-1] = rng.random(t.size - 2) >= drop  # single dropped frames, as a camera loses them
     run = _campaign_run(tmp_path / "R", t[keep])

@@ -48,6 +48,17 @@ def test_rate_and_gaps_are_measured():
     assert tb.gaps[0].start_s == pytest.approx(499 / rate)
 
 
+@pytest.mark.parametrize(("rate", "resolution"), [(30.0, 1e-3), (29.97, 1e-3), (260.0, 1e-3), (260.0, 1e-4)])
+def test_rate_of_stamps_rounded_to_a_coarse_resolution(rate, resolution):
+    """A camera at 30 fps stamped in whole milliseconds steps 33, 33, 34 ms: the rate is 30 Hz, not 30.3 Hz
+    (the median step's), and a 260 Hz log stamped in milliseconds is not 250 Hz."""
+    t = np.round((1000.0 + np.arange(int(120 * rate)) / rate) / resolution) * resolution
+    t = np.delete(t, np.r_[1000:1010])  # and a gap, which the rate leaves out
+    tb = check_time(t)
+    assert tb.rate_hz == pytest.approx(rate, rel=2e-4)
+    assert [g.missing_samples for g in tb.gaps] == [10]
+
+
 @pytest.mark.parametrize("t, match", [
     ([0.0], "at least 2"),
     ([0.0, np.nan, 1.0], "not a finite number at data row 2"),

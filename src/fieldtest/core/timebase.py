@@ -59,7 +59,11 @@ def check_time(time_s: np.ndarray, *, nominal_rate_hz: float = NOMINAL_RATE_HZ, 
     Returns
     -------
     Timebase
-        The measured rate is the inverse of the median step, robust to gaps.
+        Gaps are steps longer than ``gap_factor`` times the median step. The measured rate
+        is the inverse of the mean step outside the gaps: robust to gaps, and to stamps
+        rounded to a coarse resolution, which the median step is not (a 30 fps camera
+        stamped in whole milliseconds steps 33 ms twice and 34 ms once: the median says
+        30.3 Hz, the mean 30.0 Hz).
 
     Raises
     ------
@@ -110,7 +114,8 @@ def check_time_blocks(blocks: Callable[[], Iterable[tuple[int, np.ndarray]]], *,
         dt = np.diff(t)
         gaps += [Gap(float(t[i]), float(t[i + 1]), int(round(dt[i] / step)) - 1)
                  for i in np.flatnonzero(dt > gap_factor * step)]
-    rate = 1.0 / step
+    inside = n - 1 - len(gaps)  # at least one: a step of the median's length is not a gap
+    rate = inside / (last - first - sum(g.end_s - g.start_s for g in gaps))
     return Timebase(
         n_samples=int(n),
         start_s=first,
