@@ -87,6 +87,46 @@ def test_camera_with_iso_stamps_at_50_hz(tmp_path):
     assert cols["time_s"].size == t.size and meta["start"].startswith("2016-05-12T14:03:11.250")
 
 
+@pytest.mark.parametrize(("metadata", "start"), [
+    (["Dewesoft X3", "Start time\t12.05.2016 14:03:11.250"], "2016-05-12T14:03:11.250000"),
+    (["imc FAMOS", "Datum:\t12.05.2016", "Zeit:\t14:03:11,250"], "2016-05-12T14:03:11.250000"),
+    (["DIAdem", "Start\t2016-05-12T14:03:11.250+02:00"], "2016-05-12T12:03:11.250000"),
+    (["Export", "Start time\t05/12/2016 14:03:11"], None),  # day or month first: not read
+])
+def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, start):
+    """Exports that give the start above the header get it in the draft, marked CHECK; ingest then uses it."""
+    run = tmp_path / "R"
+    run.mkdir()
+    rows = [f"{t:.6f}\t{r:.9f}\t{y * 1000:.9f}" for t, r, y in zip(T, ROLL, LAT)]
+    (run / "posture.txt").write_text("\n".join([*metadata, "Time\tRoll\tLateral", "s\tdeg\tmm", *rows]) + "\n")
+    text, _, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    _check_posture(tables)
+    start_lines = [line for line in text.splitlines() if line.startswith("start = ")]
+    if start is None:
+        assert start_lines == [] and "# start = " in text
+        assert tables["posture"][1]["start"] is None
+    else:
+        assert len(start_lines) == 1 and "# CHECK: from the line" in start_lines[0], text
+        assert tables["posture"][1]["start"].startswith(start), text
+
+
+def test_a_camera_stamped_in_milliseconds_gets_its_own_rate(tmp_path):
+    """30 fps stamped in whole milliseconds (33, 33, 34 ms apart): the draft's nominal rate is 30 Hz, and
+    ingest measures the same rate, so nothing warns that the rate is off."""
+    run = tmp_path / "R"
+    run.mkdir()
+    t, roll, lat = posture_signals(duration_s=60.0, rate_hz=30.0)
+    stamps = [(START + dt.timedelta(seconds=float(x))).isoformat(timespec="milliseconds") for x in t]
+    (run / "camera.csv").write_text("\n".join(["timestamp,roll_deg,y_mm",
+                                               *(f"{s},{r:.9f},{y * 1000:.9f}" for s, r, y in zip(stamps, roll, lat))])
+                                    + "\n")
+    text, _, outcome, _ = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert "nominal_rate_hz = 30  # CHECK" in text
+    assert not any("off the nominal" in w for w in outcome.warnings), outcome.warnings
+
+
 def test_millisecond_counter_gets_its_time_unit(tmp_path):
     run = tmp_path / "R"
     run.mkdir()

@@ -88,7 +88,12 @@ def _source_lines(role: str, d: SourceDraft, todo: list[str]) -> list[str]:
         lines.append(f"{key} = {_toml(value)}" + (f"  # CHECK: {note}" if note else ""))
     if d.rate_hz and abs(d.rate_hz / 260.0 - 1) > 0.02:
         lines.append(f"nominal_rate_hz = {round(d.rate_hz, 3):g}  # CHECK: measured from the first rows")
-    lines.append("# start = 2016-05-12T14:03:11.250  # the wall-clock time of time 0, if the file has none")
+    if d.start is not None:  # a TOML date-time, local when the file gives no offset
+        stamp, line = d.start
+        zone = "" if stamp.tzinfo else "; without an offset it is in `timezone`, else UTC"
+        lines.append(f"start = {stamp.isoformat()}  # CHECK: from the line {_toml(line)}{zone}")
+    else:
+        lines.append("# start = 2016-05-12T14:03:11.250  # the wall-clock time of time 0, if the file has none")
     missing = [s for s in required_signals(role) if s not in d.signals()]
     for signal in missing:
         todo.append(f"[sources.{role}.channels.{signal}]: no column maps to it")

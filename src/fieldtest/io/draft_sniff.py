@@ -3,20 +3,32 @@
 from __future__ import annotations
 
 import codecs
+import datetime as dt
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
 from fieldtest.io.draft_names import TIME_NAMES, TIME_UNITS, UNITS, match_signal, split_name
+from fieldtest.io.readers.base import EPOCH_MIN_S
+from fieldtest.io.readers.base import TIME_UNITS as SECONDS_PER
 from fieldtest.io.readers.csv import DELIMITERS, NUMBER
 
 TEXT_SUFFIXES = (".csv", ".txt", ".tsv", ".dat", ".asc")
 BINARY_FORMATS = {".parquet": "parquet", ".pq": "parquet", ".tdms": "tdms", ".mf4": "mdf4", ".mdf": "mdf4"}
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}([.,]\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")
 _DMY = re.compile(r"^\d{2}\.\d{2}\.\d{4} \d{2}:\d{2}:\d{2}([.,]\d+)?$")
+#: A start stamp in a metadata line above the header ("Start time<TAB>04.03.2026 10:15:00.000",
+#: "Start;2016-05-12 14:03:11"), or a date line and a time line ("Datum: 12.05.2016", "Zeit: 14:03:11").
+_STAMP_WORDS = re.compile(r"start|begin|trigger|record|aufnahme|messung|date|datum|time|zeit|uhrzeit", re.I)
+_DATE = r"(?P<date>\d{4}-\d{2}-\d{2}|\d{4}/\d{2}/\d{2}|\d{2}\.\d{2}\.\d{4})"
+_CLOCK = r"(?P<clock>\d{2}:\d{2}:\d{2}(?:[.,]\d+)?)(?P<zone>Z|[+-]\d{2}:?\d{2})?"
+_ALONE = r"(?<![\w.:/-]){}(?!\w|:|[.,/-]\w)"  # not part of a name or a number ("R01_2016-05-12.bin")
+_STAMP_IN_LINE = re.compile(_ALONE.format(rf"{_DATE}(?:[T ]+{_CLOCK})?"))
+_CLOCK_IN_LINE = re.compile(_ALONE.format(_CLOCK))
 
 
 @dataclass
@@ -42,6 +54,7 @@ class SourceDraft:
     channels: list[Guess] = field(default_factory=list)
     rate_hz: float | None = None
     unmapped: list[str] = field(default_factory=list)
+    start: tuple[dt.datetime, str] | None = None  # a start stamp the file's metadata lines give, and those lines
 
     def signals(self) -> set[str]:
         return {g.signal for g in self.channels}
@@ -123,9 +136,13 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
     if not TIME_NAMES.match(split_name(names[time_i])[0]):
         out.notes["time"] = "the first column was taken as time"
     first = data[0][time_i] if data else ""
+    cells = [r[time_i] for r in data]
     if _DMY.match(first):
         out.keys["time_format"] = "%d.%m.%Y %H:%M:%S" + (",%f" if "," in first else ".%f" if "." in first else "")
-    elif not _ISO.match(first):
+        out.rate_hz = _measured_rate(cells, out.keys["time_format"])
+    elif _ISO.match(first):
+        out.rate_hz = _measured_rate(cells, None)
+    else:
         declared = TIME_UNITS.get((units[time_i] or "").strip("[]() ").lower()) or TIME_UNITS.get(
             (split_name(names[time_i])[1] or "").lower())
         values = [float(r[time_i].replace(",", ".")) for r in data if NUMBER.match(r[time_i])]
@@ -134,7 +151,10 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
             out.keys["time_unit"] = unit
             if not declared:
                 out.notes["time_unit"] = f"from the sample step: {unit} gives a plausible rate"
-        out.rate_hz = _rate(values, unit)
+        seconds = [v * SECONDS_PER[unit] for v in values]
+        out.rate_hz = _measured_rate(seconds)
+        if seconds and seconds[0] < EPOCH_MIN_S:  # Unix times carry their start; a `start` would override it
+            out.start = _metadata_start(lines[:header_at])
     taken: set[str] = set()
     for i, name in enumerate(names):
         if i == time_i or not name:
@@ -158,17 +178,56 @@ def _time_unit_from_steps(values: list[float]) -> str:
     if len(values) < 2:
         return "s"
     step = float(np.median(np.diff(values)))
-    for unit, factor in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6), ("ns", 1e-9)):
+    for unit, factor in SECONDS_PER.items():
         if step > 0 and 1.0 <= 1.0 / (step * factor) <= 1e5:
             return unit
     return "s"
 
 
-def _rate(values: list[float], unit: str) -> float | None:
-    if len(values) < 2:
+def _measured_rate(values: list, time_format: str | None = "seconds") -> float | None:
+    """The rate ingest will measure (:func:`~fieldtest.core.timebase.check_time`) from the first rows' times:
+    seconds, or date-time cells in ``time_format`` (``None``: ISO 8601); None when they do not increase."""
+    try:
+        if time_format == "seconds":
+            seconds = np.asarray(values, dtype=float)
+        else:
+            stamps = [dt.datetime.fromisoformat(v) if time_format is None else dt.datetime.strptime(v, time_format)
+                      for v in values]
+            seconds = np.array([(s - stamps[0]).total_seconds() for s in stamps])
+        return check_time(seconds).rate_hz
+    except (ValueError, TypeError, IngestError):  # too few rows, a cell in another layout, a step back
         return None
-    step = float(np.median(np.diff(values))) * {"s": 1, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}[unit]
-    return 1.0 / step if step > 0 else None
+
+
+def _metadata_start(lines: list[str]) -> tuple[dt.datetime, str] | None:
+    """A start stamp in the metadata lines above the header, and the line(s) it was read from.
+
+    A line that names a start, a date or a time and holds a date with its clock time; else a
+    date line and a clock-time line. Day-first dates (``12.05.2016``) and year-first ones
+    (``2016-05-12``, ``2016/05/12``); a date with slashes and the year last is ambiguous
+    (day or month first) and is not read.
+    """
+    named = [line for line in lines if _STAMP_WORDS.search(line)]
+    date_line = clock_line = None
+    for line in named:
+        m = _STAMP_IN_LINE.search(line)
+        if m and m["clock"]:
+            return _stamp(m["date"], m["clock"], m["zone"]), line.strip()
+        if m and date_line is None:
+            date_line, date = line, m["date"]
+        elif (c := _CLOCK_IN_LINE.search(line)) and clock_line is None:
+            clock_line, clock, zone = line, c["clock"], c["zone"]
+    if date_line is None or clock_line is None:
+        return None
+    return _stamp(date, clock, zone), f"{date_line.strip()} / {clock_line.strip()}"
+
+
+def _stamp(date: str, clock: str, zone: str | None) -> dt.datetime:
+    day = (dt.datetime.strptime(date, "%d.%m.%Y") if "." in date
+           else dt.datetime.strptime(date.replace("/", "-"), "%Y-%m-%d"))
+    whole, _, fraction = clock.replace(",", ".").partition(".")
+    clock = whole + (f".{fraction[:6]:0<6}" if fraction else "")  # to the microsecond
+    return dt.datetime.fromisoformat(f"{day:%Y-%m-%d}T{clock}{zone or ''}")
 
 
 # --- binary formats -----------------------------------------------------------------------

@@ -25,10 +25,10 @@ import numpy as np
 
 from fieldtest.core.signals import SIGNALS
 from fieldtest.errors import ConfigError, IngestError
+from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec
 from fieldtest.io.units import declared_unit, signal_conversion
 
-_TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 HEADER_SEARCH_LINES = 50
 
 
@@ -250,7 +250,7 @@ class LineParser:
                                   hint=f"Set unit in [sources.posture.channels.{s}], or units_row = true.")
         self.start: dt.datetime | None = spec.start
         self.zone = zone
-        self._scale = _TIME_SCALE[spec.time_unit]
+        self._scale = TIME_UNITS[spec.time_unit]
         self._epoch: dt.datetime | None = None
         self._skip = 0
         self._headless = 0  # lines read before any header was found
