@@ -86,14 +86,18 @@ def test_header_only(run, tmp_path):
         _ingest(run, tmp_path)
 
 
-def test_truncated_mid_line(run, tmp_path):
+@pytest.mark.parametrize(("cut_after", "what"), [(b",", "has no value"), (b",-", "has a cell that is not a number")])
+def test_truncated_mid_line(run, tmp_path, cut_after, what):
+    """A file cut just after a delimiter (an empty cell), or inside a number (a lone minus sign): both are named
+    as a truncated file, with what to do about it."""
     path = run / "posture.csv"
     data = path.read_bytes()
-    cut = data.rfind(b",", 0, len(data) - 200)  # end the file just after a delimiter
-    path.write_bytes(data[: cut + 1])
-    with pytest.raises(IngestError, match=r"posture\.csv: source 'posture', column '(roll_deg|lateral_mm)': has no value at "
-                                          r"data row \d+: the file ends in the middle of a line"):
+    cut = data.rfind(cut_after, 0, len(data) - 200) + len(cut_after)
+    path.write_bytes(data[:cut])
+    with pytest.raises(IngestError, match=rf"posture\.csv: source 'posture', column '(roll_deg|lateral_mm)': {what} "
+                                          r"at data row \d+.*the file ends in the middle of a line") as info:
         _ingest(run, tmp_path)
+    assert "copied while the logger was still writing" in str(info.value)
 
 
 def _set_cell(run, row: int, value: str) -> None:

@@ -86,7 +86,7 @@ def stream(path: Path, spec: SourceSpec, layout: CsvLayout, *, conversions: list
         try:
             interruptibly(lambda: lf.sink_parquet(tmp, compression="lz4", metadata=metadata))
         except pl.exceptions.PolarsError as exc:
-            raise _diagnose(spec, layout, columns, exc) from exc
+            raise _diagnose(path, spec, layout, columns, exc) from exc
         # the file's footer counts the rows and, per row group, each column's nulls (polars writes
         # these statistics): a file with none is not read again
         footer = pq.read_metadata(tmp)
@@ -114,7 +114,7 @@ def parse(path: Path, spec: SourceSpec, layout: CsvLayout, *,
     try:
         frame = interruptibly(lambda: lf.collect())
     except pl.exceptions.PolarsError as exc:
-        raise _diagnose(spec, layout, columns, exc) from exc
+        raise _diagnose(path, spec, layout, columns, exc) from exc
     _check_nulls(frame.lazy, frame.height, path, conversions, spec, none=not any(frame.null_count().row(0)))
     arrays = {}
     for name in list(frame.columns):  # one column at a time, each let go by polars once NumPy has it
@@ -133,7 +133,7 @@ def in_memory_bytes(path: Path, spec: SourceSpec) -> int:
     return int(rows * 8 * (1 + len(spec.channels)))
 
 
-def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:
+def _diagnose(path: Path, spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exception) -> IngestError:
     """The fast parse failed: find the first cell that is not a number (or not a date-time), to name it."""
     import polars as pl
 
@@ -157,11 +157,18 @@ def _diagnose(spec: SourceSpec, layout: CsvLayout, columns: list[str], exc: Exce
         if bad.any():
             row = int(bad.arg_max())
             value = text[column][row]
-            if what == "a number" and spec.decimal == "." and DECIMAL_COMMA.match(value.strip()):
+            cut = ""
+            if row + 1 == text.height and not _ends_with_newline(path):
+                cut, hint = f"; {TRUNCATED}", TRUNCATED_HINT
+            elif what == "a number" and spec.decimal == "." and DECIMAL_COMMA.match(value.strip()):
                 hint = "Set decimal = ','."
-            return IngestError(f"has a cell that is not {what} at data row {row + 1}: {value!r}",
+            return IngestError(f"has a cell that is not {what} at data row {row + 1}: {value!r}{cut}",
                                column=column, row=row + 1, value=value, hint=hint)
     return IngestError(f"cannot be parsed as CSV: {first_line(exc)}")
+
+
+TRUNCATED = "the file ends in the middle of a line (it looks truncated)"
+TRUNCATED_HINT = "Was it copied while the logger was still writing it? Copy the whole file again."
 
 
 def _ends_with_newline(path: Path) -> bool:
@@ -191,7 +198,6 @@ def _check_nulls(scan, n: int, csv: Path, conversions: list, spec: SourceSpec, *
         if counts.get(name):
             first = (frame.with_row_index("row").filter(pl.col(name).is_null())
                      .select("row").head(1).collect().item())
-            last = first + 1 == n
-            why = ("the file ends in the middle of a line (it looks truncated)" if last and not _ends_with_newline(csv)
-                   else "the cell is empty")
-            raise IngestError(f"has no value at data row {first + 1}: {why}", column=raw, row=first + 1)
+            cut = first + 1 == n and not _ends_with_newline(csv)
+            raise IngestError(f"has no value at data row {first + 1}: {TRUNCATED if cut else 'the cell is empty'}",
+                              column=raw, row=first + 1, hint=TRUNCATED_HINT if cut else None)
