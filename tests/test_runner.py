@@ -125,13 +125,22 @@ def test_force_and_from(campaign):
     assert bad.exit_code == 2 and "'fitt' is not a stage" in bad.output
 
 
-def test_parameters_are_validated_with_hints(campaign):
+def test_parameters_are_validated_with_hints(campaign, tmp_path):
+    """Each problem is put down to where its key was set: the --set, or the campaign's file, never the
+    pipeline definition that ships in the package and that they override."""
     raw, out = campaign
     result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "filter.cutof_hz=1"])
     assert result.exit_code == 2
-    assert "unknown key 'filter.cutof_hz'. Did you mean 'cutoff_hz'" in result.output
+    assert "Error: --set filter.cutof_hz=1: unknown key 'filter.cutof_hz'. Did you mean 'cutoff_hz'" in result.output
     result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--set", "filter.cutoff_hz=-1"])
-    assert result.exit_code == 2 and "filter.cutoff_hz" in result.output
+    assert result.exit_code == 2 and "Error: --set filter.cutoff_hz=-1: filter.cutoff_hz" in result.output
+    config = tmp_path / "campaign.toml"
+    config.write_text("[params.filter]\ncutoff_hz = -1\n")
+    result = CliRunner().invoke(cli, ["run", str(raw), "--out", str(out), "--config", str(config),
+                                      "--set", "fit.n_peaks=3"])
+    assert result.exit_code == 2
+    assert f"Error: {config}: filter.cutoff_hz: Input should be greater than 0" in result.output
+    assert "params.toml" not in result.output
 
 
 def test_pipeline_definition_covers_every_parameter():

@@ -13,10 +13,12 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from fieldtest.data import data_path
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import campaign_folder, read_toml
-from fieldtest.io.validation import validated
+from fieldtest.io.validation import problems
 from fieldtest.stages.params import Params
 
 PIPELINE_FILE = data_path("params.toml")
@@ -69,18 +71,38 @@ def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | No
     ConfigError
         A file is unreadable or a value or key is invalid (with its path and a hint).
     """
-    merged: dict = {}
-    sources = []
+    layers: list[tuple[str, dict]] = []  # (where from, its values), lowest precedence first
     for path in (pipeline_file, config):
         if path is not None and path.is_file():
-            merged = _merge(merged, _load(path))
-            sources.append(str(path))
+            layers.append((str(path), _load(path)))
         elif path is not None and path is config:
             raise ConfigError("campaign configuration not found", file=str(path))
     if values:  # from the Python API: {section: {key: value}}
-        merged = _merge(merged, values)
-        sources.append("keyword arguments")
-    for text in overrides:
-        merged = _merge(merged, parse_override(text))
-        sources.append(f"--set {text}")
-    return validated(Params, merged, file=", ".join(sources) or "parameters"), sources
+        layers.append(("keyword arguments", values))
+    layers += [(f"--set {text}", parse_override(text)) for text in overrides]
+    merged: dict = {}
+    for _, layer in layers:
+        merged = _merge(merged, layer)
+    sources = [label for label, _ in layers]
+    try:
+        return Params.model_validate(merged), sources
+    except ValidationError as exc:
+        raise ConfigError(problems(exc, Params), file=_setters(layers, exc) or ", ".join(sources) or "parameters") \
+            from exc
+
+
+def _setters(layers: list[tuple[str, dict]], exc: ValidationError) -> str:
+    """Where the keys that ``exc`` names were set: for each, the last layer that sets it (the one that counts)."""
+    found = []
+    for err in exc.errors():
+        for label, layer in reversed(layers):
+            node: Any = layer
+            for part in err["loc"]:
+                node = node.get(part, _UNSET) if isinstance(node, dict) else _UNSET
+            if err["loc"] and node is not _UNSET:
+                found.append(label)
+                break
+    return ", ".join(dict.fromkeys(found))
+
+
+_UNSET = object()
