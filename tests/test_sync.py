@@ -139,4 +139,5 @@ def test_periodic_motion_is_flagged_ambiguous_and_stamps_decide():
     roll = 1.5 * np.sin(2 * np.pi * 0.59 * (3.0 + t_p))
     clock = sync_by_xcorr(t_w, D, t_p, {"roll_deg": roll}, coarse_offset_s=3.2, search_s=10.0, sfreq_hz=FS)
     assert abs(clock.offset_s - 3.0) < 0.05
-    assert any("ambiguous" in w for w in clock.warnings)
+    assert any("ambiguous" in w and "the one nearest the expected 3.200 s was taken (3.0" in w
+               for w in clock.warnings), clock.warnings

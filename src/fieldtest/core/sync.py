@@ -134,7 +134,7 @@ def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: 
     rivals = tops[np.abs(tops - chosen) > 2 * tol]
     if rivals.size:
         warnings.append(f"sync pulse is ambiguous: offsets {chosen:.3f} s and {float(rivals[0]):.3f} s match equally "
-                        f"well; the start stamps chose {chosen:.3f} s")
+                        f"well; {chosen:.3f} s, the nearer to the expected {coarse_offset_s:.3f} s, was taken")
     sets = [(ew, ep)]
     if falling_w is not None and falling_p is not None and len(falling_w) and len(falling_p):
         sets.append((np.sort(np.asarray(falling_w, float)), np.sort(np.asarray(falling_p, float))))
@@ -279,7 +279,8 @@ def sync_by_xcorr(t_w: np.ndarray, D: np.ndarray, t_p: np.ndarray, posture: dict
     warnings, drift, quality = [], 0.0, corr
     if ambiguous:
         warnings.append(f"cross-correlation is ambiguous (the motion is nearly periodic): peaks more than 1 s apart "
-                        f"match equally well; the start stamps chose {offset:.3f} s")
+                        f"match equally well; the one nearest the expected {coarse_offset_s:.3f} s was taken "
+                        f"({offset:.3f} s)")
     n_win = int((t_p[-1] - t_p[0]) // window_s)
     details = {"signal": name, "correlation": corr, "windows": 0}
     if n_win >= min_windows:

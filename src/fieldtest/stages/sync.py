@@ -84,7 +84,8 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
             warnings.append(hint)
     else:
         coarse = None
-        warnings.append("a start stamp is missing: searching around a zero offset")
+        warnings.append("a start stamp is missing: searching around a zero offset, as if both logs had started "
+                        "together (set start in run.toml for the source without one)")
     fs = params.grid_rate_hz
     clock, errors = None, []
     if "sync_V" in w.reader.columns and "sync_V" in p.reader.columns:
