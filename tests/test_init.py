@@ -89,7 +89,7 @@ def test_camera_with_iso_stamps_at_50_hz(tmp_path):
 
 @pytest.mark.parametrize(("metadata", "start"), [
     (["Dewesoft X3", "Start time\t12.05.2016 14:03:11.250"], "2016-05-12T14:03:11.250000"),
-    (["imc FAMOS", "Datum:\t12.05.2016", "Zeit:\t14:03:11,250"], "2016-05-12T14:03:11.250000"),
+    (['"imc FAMOS"', '"Datum:"\t"12.05.2016"', '"Uhrzeit:"\t"14:03:11,250"'], "2016-05-12T14:03:11.250000"),
     (["DIAdem", "Start\t2016-05-12T14:03:11.250+02:00"], "2016-05-12T12:03:11.250000"),
     (["Export", "Start time\t05/12/2016 14:03:11"], None),  # day or month first: not read
 ])
@@ -107,7 +107,7 @@ def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, start):
         assert start_lines == [] and "# start = " in text
         assert tables["posture"][1]["start"] is None
     else:
-        assert len(start_lines) == 1 and "# CHECK: from the line" in start_lines[0], text
+        assert len(start_lines) == 1 and f"# CHECK: from the file: {metadata[1]}".replace("\t", "\\t") in text, text
         assert tables["posture"][1]["start"].startswith(start), text
 
 

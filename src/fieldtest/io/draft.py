@@ -91,7 +91,9 @@ def _source_lines(role: str, d: SourceDraft, todo: list[str]) -> list[str]:
     if d.start is not None:  # a TOML date-time, local when the file gives no offset
         stamp, line = d.start
         zone = "" if stamp.tzinfo else "; without an offset it is in `timezone`, else UTC"
-        lines.append(f"start = {stamp.isoformat()}  # CHECK: from the line {_toml(line)}{zone}")
+        spec = "milliseconds" if stamp.microsecond % 1000 == 0 else "microseconds"
+        shown = line.replace("\t", "\\t")  # a comment holds no tab that would not be seen
+        lines.append(f"start = {stamp.isoformat(timespec=spec)}  # CHECK: from the file: {shown}{zone}")
     else:
         lines.append("# start = 2016-05-12T14:03:11.250  # the wall-clock time of time 0, if the file has none")
     missing = [s for s in required_signals(role) if s not in d.signals()]
