@@ -139,9 +139,9 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
     cells = [r[time_i] for r in data]
     if _DMY.match(first):
         out.keys["time_format"] = "%d.%m.%Y %H:%M:%S" + (",%f" if "," in first else ".%f" if "." in first else "")
-        out.rate_hz = _measured_rate(cells, out.keys["time_format"])
+        out.rate_hz = _measured_rate(_stamp_seconds(cells, out.keys["time_format"]))
     elif _ISO.match(first):
-        out.rate_hz = _measured_rate(cells, None)
+        out.rate_hz = _measured_rate(_stamp_seconds(cells, None))
     else:
         declared = TIME_UNITS.get((units[time_i] or "").strip("[]() ").lower()) or TIME_UNITS.get(
             (split_name(names[time_i])[1] or "").lower())
@@ -184,19 +184,24 @@ def _time_unit_from_steps(values: list[float]) -> str:
     return "s"
 
 
-def _measured_rate(values: list, time_format: str | None = "seconds") -> float | None:
-    """The rate ingest will measure (:func:`~fieldtest.core.timebase.check_time`) from the first rows' times:
-    seconds, or date-time cells in ``time_format`` (``None``: ISO 8601); None when they do not increase."""
+def _measured_rate(seconds: list[float]) -> float | None:
+    """The rate ingest will measure (:func:`~fieldtest.core.timebase.check_time`) from the first rows' times,
+    or None when there are too few or they do not increase."""
     try:
-        if time_format == "seconds":
-            seconds = np.asarray(values, dtype=float)
-        else:
-            stamps = [dt.datetime.fromisoformat(v) if time_format is None else dt.datetime.strptime(v, time_format)
-                      for v in values]
-            seconds = np.array([(s - stamps[0]).total_seconds() for s in stamps])
-        return check_time(seconds).rate_hz
-    except (ValueError, TypeError, IngestError):  # too few rows, a cell in another layout, a step back
+        return check_time(np.asarray(seconds, dtype=float)).rate_hz
+    except IngestError:
         return None
+
+
+def _stamp_seconds(cells: list[str], time_format: str | None) -> list[float]:
+    """Date-time cells in ``time_format`` (None: ISO 8601) as seconds from the first; none when one is in
+    another layout."""
+    try:
+        stamps = [dt.datetime.fromisoformat(c) if time_format is None else dt.datetime.strptime(c, time_format)
+                  for c in cells]
+        return [(s - stamps[0]).total_seconds() for s in stamps]
+    except (ValueError, TypeError):  # a cell in another layout; naive and zoned stamps mixed
+        return []
 
 
 def _metadata_start(lines: list[str]) -> tuple[dt.datetime, str] | None:
