@@ -405,6 +405,59 @@ def test_units_come_from_the_units_row_and_are_checked_against_run_toml(tmp_path
         LogFeed(FileFollower(log, from_start=True), LineParser(wrong, file=str(log))).poll()
 
 
+_IMC = ('"imc FAMOS ASCII"\r\n"Datum:";"12.05.2016"\r\n"Zeit";"Wankwinkel";"Querversatz"\r\n"s";"\u00b0";"mm"\r\n'
+        + "".join(f"{0.1 * i:.1f};{0.5 + i:.3f};{2.0 * i:.2f}\r\n".replace(".", ",") for i in range(5)))
+
+
+@pytest.mark.parametrize(("text", "encoding", "keys"), [
+    (_IMC, "cp1252", {"delimiter": ";", "decimal": ",", "skip_rows": 2, "units_row": True, "encoding": "cp1252"}),
+    ("\ufefftime,roll,lateral\n" + "".join(f"{0.1 * i:.1f},{i},{2 * i}\n" for i in range(5)), "utf-8", {}),
+    ('"time","roll","lateral"\n' + "".join(f'"{0.1 * i:.1f}","{i}","{2 * i}"\n' for i in range(5)), "utf-8", {}),
+])
+def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, keys):
+    """An imc export (quoted cells, cp1252 with its degree sign, decimal commas), a UTF-8 file with a byte-order
+    mark, a log that quotes every cell: the monitor's follower gives the samples ingest gives."""
+    from daq import ingest
+
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+    from fieldtest.io.runconfig import SourceSpec
+
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "p.csv").write_bytes(text.encode(encoding))
+    time, roll, lat = ("Zeit", "Wankwinkel", "Querversatz") if "imc" in text else ("time", "roll", "lateral")
+    units = {} if keys.get("units_row") else {"roll": "deg", "lateral": "mm"}
+    channels = {"roll": {"column": roll, **({"unit": units["roll"]} if units else {})},
+                "lateral": {"column": lat, **({"unit": units["lateral"]} if units else {})}}
+    spec = SourceSpec(format="csv", file="p.csv", time=time, channels=channels, **keys)
+    import tomli_w
+
+    (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": {
+        "format": "csv", "file": "p.csv", "time": time, "channels": channels, **keys}}}))
+    outcome, tables = ingest(run, tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    cols, _ = tables["posture"]
+    got = LogFeed(FileFollower(run / "p.csv", from_start=True), LineParser(spec, file="p.csv")).poll()
+    assert got.bad_lines == 0
+    np.testing.assert_allclose(got.t, cols["time_s"])
+    np.testing.assert_allclose(got.columns["roll"], cols["roll_deg"])
+    np.testing.assert_allclose(got.columns["lateral"], cols["lateral_m"])
+
+
+def test_a_utf16_log_is_refused_with_the_encoding_that_would_do(tmp_path):
+    """Its line ends are two bytes, which a follower splitting at newline bytes would cut in half."""
+    from fieldtest.errors import ConfigError, IngestError
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    with pytest.raises(ConfigError, match="utf-16 is not one.*Have the logger write UTF-8"):
+        LineParser(_spec(encoding="utf-16"), file="p.csv")
+    LineParser(_spec(encoding="utf-8-sig"), file="p.csv")  # a byte-order mark, then single-byte line ends
+    log = tmp_path / "p.csv"
+    log.write_text("t,roll,y\n0.0,1.0,2.0\n", encoding="utf-16")
+    with pytest.raises(IngestError, match="is UTF-16 text.*Have the logger write UTF-8"):
+        LogFeed(FileFollower(log, from_start=True), LineParser(_spec(), file=str(log))).poll()
+
+
 def test_a_log_without_the_time_column_in_its_header_says_so(tmp_path):
     from fieldtest.errors import IngestError
     from fieldtest.io.follow import FileFollower, LineParser, LogFeed

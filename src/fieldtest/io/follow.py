@@ -4,16 +4,19 @@ Every follower only reads. Each :meth:`poll` returns the complete lines written 
 last one; a partial last line waits in a buffer until its newline arrives. A file that
 shrinks was truncated (read again from its start); a path whose inode changes was rotated
 (the old file is read to its end, then the new one from its start); in a folder, the files
-are taken in name order, each read to its end before the next. :class:`LineParser` turns the
-lines into samples with the run.toml source section's dialect (delimiter, decimal comma,
-``skip_rows``, comment lines, a units row that gives or checks the units, a numeric or
-date-time time column, scale, offset), and
+are taken in name order, each read to its end before the next. The followers give lines as
+bytes; :class:`LineParser` turns them into samples with the run.toml source section's dialect,
+as ingest reads the finished file (the encoding, a byte-order mark, quoted cells, delimiter,
+decimal comma, ``skip_rows``, comment lines, a units row that gives or checks the units, a
+numeric or date-time time column, scale, offset), and
 recognises a header line wherever it appears: each rolling file starts with one, and so does
 a logger that restarts into the same file.
 """
 
 from __future__ import annotations
 
+import codecs
+import csv
 import datetime as dt
 import os
 import select
@@ -30,20 +33,20 @@ from fieldtest.io.runconfig import SourceSpec
 from fieldtest.io.units import declared_unit, signal_conversion
 
 HEADER_SEARCH_LINES = 50
+_ONE_BYTE_HINT = "Have the logger write UTF-8, or an 8-bit encoding such as cp1252 (encoding in [sources.posture])."
 
 
 @dataclass
 class Poll:
-    lines: list[str]
+    lines: list[bytes]  # complete lines, as the file has them between newlines; the parser decodes them
     notes: list[str] = field(default_factory=list)  # "rotated", "truncated", "next file …"
     new_file: bool = False  # the lines start at a file's beginning (skip_rows applies)
 
 
-def head_lines(path: Path, n: int = 200) -> list[str]:
+def head_lines(path: Path, n: int = 200) -> list[bytes]:
     """The first ``n`` complete lines of ``path``: where its header is, for a follower that starts at the end."""
     with path.open("rb") as fh:
-        lines = fh.read(1 << 16).split(b"\n")[:-1][:n]
-    return [line.decode("utf-8", errors="replace").rstrip("\r") for line in lines]
+        return fh.read(1 << 16).split(b"\n")[:-1][:n]
 
 
 class _Tail:
@@ -58,13 +61,13 @@ class _Tail:
         self.buffer = b""
         self.at_start = from_start or self.fh.tell() == 0
 
-    def read(self) -> list[str]:
+    def read(self) -> list[bytes]:
         data = self.fh.read()
         if not data:
             return []
         self.buffer += data
         *complete, self.buffer = self.buffer.split(b"\n")
-        return [line.decode("utf-8", errors="replace").rstrip("\r") for line in complete]
+        return complete
 
     def close(self) -> None:
         self.fh.close()
@@ -83,7 +86,7 @@ class FileFollower:
         self.path = path
         self.tail = _Tail(path, from_start=from_start)
 
-    def head(self) -> list[str]:
+    def head(self) -> list[bytes]:
         """The lines before the follower's position that hold the header (empty when it starts at the top)."""
         return [] if self.tail.at_start else head_lines(self.path)
 
@@ -124,7 +127,7 @@ class FolderFollower:
     def _files(self) -> list[Path]:
         return sorted(p for p in self.folder.glob(self.pattern) if p.is_file())
 
-    def head(self) -> list[str]:
+    def head(self) -> list[bytes]:
         return [] if self.current is None or self.current.at_start else head_lines(self.current.path)
 
     def poll(self) -> Poll:
@@ -141,7 +144,7 @@ class FolderFollower:
         if later:  # the logger moved on: finish this file, then start the next
             poll.lines += self.current.read()
             if self.current.buffer:
-                poll.lines.append(self.current.buffer.decode("utf-8", errors="replace"))
+                poll.lines.append(self.current.buffer)
             self.current.close()
             self.current = _Tail(later[0], from_start=True)
             poll.notes.append(f"next file {later[0].name}")
@@ -207,11 +210,11 @@ class StdinFollower:
             data += chunk
         self.buffer += data
         *complete, self.buffer = self.buffer.split(b"\n")
-        poll = Poll([c.decode("utf-8", errors="replace").rstrip("\r") for c in complete], new_file=self.first)
+        poll = Poll(complete, new_file=self.first)
         self.first = self.first and not complete
         return poll
 
-    def head(self) -> list[str]:
+    def head(self) -> list[bytes]:
         return []
 
     def close(self) -> None:
@@ -237,6 +240,15 @@ class LineParser:
         if missing:
             raise ConfigError(f"the posture source maps no {', '.join(missing)}", file=file,
                               hint="Add them under [sources.posture.channels].")
+        try:
+            codec = codecs.lookup(spec.encoding)
+        except LookupError as exc:
+            raise ConfigError(f"encoding {spec.encoding!r} is not one Python knows", file=file,
+                              hint="Check encoding in [sources.posture].") from exc
+        if not "\n\n".encode(codec.name).endswith(b"\n\n"):  # UTF-16, UTF-32: a line end is not the byte split at
+            raise ConfigError(f"the monitor follows logs whose line ends are single bytes; {codec.name} is not one",
+                              file=file, hint=_ONE_BYTE_HINT)
+        self.encoding = codec.name
         self.spec, self.file, self.signals = spec, file, signals
         self.columns: dict[str, int] | None = None
         self.time_index: int | None = None
@@ -316,13 +328,21 @@ class LineParser:
             self._skip = self.spec.skip_rows
         times, rows, bad = [], [], 0
         sep, comma = self.spec.delimiter, self.spec.decimal == ","
-        for line in poll.lines:
+        lines = poll.lines
+        if lines and lines[0].startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+            raise IngestError("is UTF-16 text (it starts with UTF-16's byte-order mark), which the monitor cannot "
+                              "follow line by line", file=self.file, hint=_ONE_BYTE_HINT)
+        if lines and lines[0].startswith(codecs.BOM_UTF8):  # only a file's first line, which starts a poll, has one
+            lines = [lines[0].removeprefix(codecs.BOM_UTF8), *lines[1:]]
+        enc = self.encoding
+        for raw in lines:
             if self._skip:
                 self._skip -= 1
                 continue
+            line = raw.decode(enc, errors="replace").rstrip("\r")
             if not line.strip() or (self.spec.comment and line.lstrip().startswith(self.spec.comment)):
                 continue
-            cells = line.split(sep)
+            cells = next(csv.reader([line], delimiter=sep)) if '"' in line else line.split(sep)
             t = self._time(cells[self.time_index]) if self.columns is not None and self.time_index < len(cells) \
                 else None
             if t is None:
