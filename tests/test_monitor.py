@@ -407,16 +407,27 @@ def test_units_come_from_the_units_row_and_are_checked_against_run_toml(tmp_path
 
 _IMC = ('"imc FAMOS ASCII"\r\n"Datum:";"12.05.2016"\r\n"Zeit";"Wankwinkel";"Querversatz"\r\n"s";"\u00b0";"mm"\r\n'
         + "".join(f"{0.1 * i:.1f};{0.5 + i:.3f};{2.0 * i:.2f}\r\n".replace(".", ",") for i in range(5)))
+_CATMAN = "catman Export\nZeit\tRoll\tLateral\n# a comment line\ns\tdeg\tmm\n" + "".join(
+    f"{0.1 * i:.1f}\t{i}\t{2 * i}\n" for i in range(5))
+_STAMPS = "time,roll,lateral\n" + "".join(f"2016-05-12T14:03:{11 + i}.250Z,{i},{2 * i}\n" for i in range(5))
+_ROWS = "".join(f"{0.1 * i:.1f},{i},{2 * i}\n" for i in range(5))
+_NAMES = ("time", "roll", "lateral")
 
 
-@pytest.mark.parametrize(("text", "encoding", "keys"), [
-    (_IMC, "cp1252", {"delimiter": ";", "decimal": ",", "skip_rows": 2, "units_row": True, "encoding": "cp1252"}),
-    ("\ufefftime,roll,lateral\n" + "".join(f"{0.1 * i:.1f},{i},{2 * i}\n" for i in range(5)), "utf-8", {}),
-    ('"time","roll","lateral"\n' + "".join(f'"{0.1 * i:.1f}","{i}","{2 * i}"\n' for i in range(5)), "utf-8", {}),
-])
-def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, keys):
-    """An imc export (quoted cells, cp1252 with its degree sign, decimal commas), a UTF-8 file with a byte-order
-    mark, a log that quotes every cell: the monitor's follower gives the samples ingest gives."""
+@pytest.mark.parametrize(("text", "encoding", "keys", "names"), [
+    (_IMC, "cp1252", {"delimiter": ";", "decimal": ",", "skip_rows": 2, "units_row": True, "encoding": "cp1252"},
+     ("Zeit", "Wankwinkel", "Querversatz")),
+    (_CATMAN, "utf-8", {"delimiter": "\t", "skip_rows": 1, "units_row": True}, ("Zeit", "Roll", "Lateral")),
+    ("\ufeff" + "time,roll,lateral\n" + _ROWS, "utf-8", {}, _NAMES),
+    ('"time","roll","lateral"\n' + "".join(f'"{0.1 * i:.1f}","{i}","{2 * i}"\n' for i in range(5)), "utf-8", {},
+     _NAMES),
+    (_STAMPS, "utf-8", {}, _NAMES),
+], ids=["imc", "catman", "utf8-bom", "quoted-numbers", "iso-stamps"])
+def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, keys, names):
+    """An imc export (quoted cells, cp1252 with its degree sign, decimal commas), a catman export with a comment
+    line, a UTF-8 file with a byte-order mark, a log that quotes every cell, ISO stamps: the monitor's follower
+    gives the samples ingest gives."""
+    import tomli_w
     from daq import ingest
 
     from fieldtest.io.follow import FileFollower, LineParser, LogFeed
@@ -425,20 +436,17 @@ def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, key
     run = tmp_path / "R"
     run.mkdir()
     (run / "p.csv").write_bytes(text.encode(encoding))
-    time, roll, lat = ("Zeit", "Wankwinkel", "Querversatz") if "imc" in text else ("time", "roll", "lateral")
-    units = {} if keys.get("units_row") else {"roll": "deg", "lateral": "mm"}
-    channels = {"roll": {"column": roll, **({"unit": units["roll"]} if units else {})},
-                "lateral": {"column": lat, **({"unit": units["lateral"]} if units else {})}}
-    spec = SourceSpec(format="csv", file="p.csv", time=time, channels=channels, **keys)
-    import tomli_w
-
-    (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": {
-        "format": "csv", "file": "p.csv", "time": time, "channels": channels, **keys}}}))
+    time, roll, lat = names
+    units = ({}, {}) if keys.get("units_row") else ({"unit": "deg"}, {"unit": "mm"})
+    source = {"format": "csv", "file": "p.csv", "time": time, **keys,
+              "channels": {"roll": {"column": roll, **units[0]}, "lateral": {"column": lat, **units[1]}}}
+    (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": source}}))
     outcome, tables = ingest(run, tmp_path / "out")
     assert outcome.ok, outcome.errors
     cols, _ = tables["posture"]
-    got = LogFeed(FileFollower(run / "p.csv", from_start=True), LineParser(spec, file="p.csv")).poll()
-    assert got.bad_lines == 0
+    got = LogFeed(FileFollower(run / "p.csv", from_start=True),
+                  LineParser(SourceSpec.model_validate(source), file="p.csv")).poll()
+    assert got.bad_lines == 0 and got.t.size == 5
     np.testing.assert_allclose(got.t, cols["time_s"])
     np.testing.assert_allclose(got.columns["roll"], cols["roll_deg"])
     np.testing.assert_allclose(got.columns["lateral"], cols["lateral_m"])
