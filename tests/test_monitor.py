@@ -410,6 +410,8 @@ _IMC = ('"imc FAMOS ASCII"\r\n"Datum:";"12.05.2016"\r\n"Zeit";"Wankwinkel";"Quer
 _CATMAN = "catman Export\nZeit\tRoll\tLateral\n# a comment line\ns\tdeg\tmm\n" + "".join(
     f"{0.1 * i:.1f}\t{i}\t{2 * i}\n" for i in range(5))
 _STAMPS = "time,roll,lateral\n" + "".join(f"2016-05-12T14:03:{11 + i}.250Z,{i},{2 * i}\n" for i in range(5))
+_DIADEM = "Zeit;Roll;Lateral\n" + "".join(f"12.05.2016 14:03:{11 + i},2500000;{i};{2 * i}\n" for i in range(5))
+_EPOCH = "t_us,roll,lateral\n" + "".join(f"{1463061791250000 + 100000 * i},{i},{2 * i}\n" for i in range(5))
 _ROWS = "".join(f"{0.1 * i:.1f},{i},{2 * i}\n" for i in range(5))
 _NAMES = ("time", "roll", "lateral")
 
@@ -422,7 +424,9 @@ _NAMES = ("time", "roll", "lateral")
     ('"time","roll","lateral"\n' + "".join(f'"{0.1 * i:.1f}","{i}","{2 * i}"\n' for i in range(5)), "utf-8", {},
      _NAMES),
     (_STAMPS, "utf-8", {}, _NAMES),
-], ids=["imc", "catman", "utf8-bom", "quoted-numbers", "iso-stamps"])
+    (_DIADEM, "utf-8", {"delimiter": ";", "time_format": "%d.%m.%Y %H:%M:%S,%f"}, ("Zeit", "Roll", "Lateral")),
+    (_EPOCH, "utf-8", {"time_unit": "us"}, ("t_us", "roll", "lateral")),
+], ids=["imc", "catman", "utf8-bom", "quoted-numbers", "iso-stamps", "7-digit-fractions", "unix-microseconds"])
 def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, keys, names):
     """An imc export (quoted cells, cp1252 with its degree sign, decimal commas), a catman export with a comment
     line, a UTF-8 file with a byte-order mark, a log that quotes every cell, ISO stamps: the monitor's follower
@@ -443,9 +447,10 @@ def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, key
     (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": source}}))
     outcome, tables = ingest(run, tmp_path / "out")
     assert outcome.ok, outcome.errors
-    cols, _ = tables["posture"]
-    got = LogFeed(FileFollower(run / "p.csv", from_start=True),
-                  LineParser(SourceSpec.model_validate(source), file="p.csv")).poll()
+    cols, meta = tables["posture"]
+    feed = LogFeed(FileFollower(run / "p.csv", from_start=True), LineParser(SourceSpec.model_validate(source),
+                                                                            file="p.csv"))
+    got = feed.poll()
     assert got.bad_lines == 0 and got.t.size == 5
     np.testing.assert_allclose(got.t, cols["time_s"])
     np.testing.assert_allclose(got.columns["roll"], cols["roll_deg"])

@@ -19,6 +19,7 @@ import codecs
 import csv
 import datetime as dt
 import os
+import re
 import select
 import sys
 from dataclasses import dataclass, field
@@ -28,11 +29,13 @@ import numpy as np
 
 from fieldtest.core.signals import SIGNALS
 from fieldtest.errors import ConfigError, IngestError
-from fieldtest.io.readers.base import TIME_UNITS
+from fieldtest.io.readers.base import EPOCH_MIN_S, TIME_UNITS, epoch
+from fieldtest.io.readers.csv import INTEGER
 from fieldtest.io.runconfig import SourceSpec
 from fieldtest.io.units import declared_unit, signal_conversion
 
 HEADER_SEARCH_LINES = 50
+_FINER_THAN_US = re.compile(r"([.,]\d{6})\d+")  # strptime's %f reads six digits at most
 _ONE_BYTE_HINT = "Have the logger write UTF-8, or an 8-bit encoding such as cp1252 (encoding in [sources.posture])."
 
 
@@ -264,6 +267,7 @@ class LineParser:
         self.zone = zone
         self._scale = TIME_UNITS[spec.time_unit]
         self._epoch: dt.datetime | None = None
+        self._unix: int | float | None = None  # the first numeric time, when it is a Unix time (else 0)
         self._skip = 0
         self._headless = 0  # lines read before any header was found
         self._units_pending = False
@@ -304,15 +308,26 @@ class LineParser:
                                   file=self.file, hint=f"Fix unit in [sources.posture.channels.{s}].")
 
     def _time(self, cell: str) -> float | None:
-        """Seconds on the logger's clock, from a number (``time_unit``) or a date-time stamp; None if neither."""
+        """Seconds on the logger's clock, from a number (``time_unit``) or a date-time stamp; None if neither.
+
+        As ingest reads them: a number that is a Unix time (1980 or later in its unit) counts from
+        the first, which is the start (integers exactly); ``%f`` takes a fraction of any length.
+        """
         cell = cell.strip()
         try:
-            return float(cell.replace(",", ".") if self.spec.decimal == "," else cell) * self._scale
+            value = int(cell) if INTEGER.match(cell) else float(cell.replace(",", ".") if self.spec.decimal == ","
+                                                                  else cell)
         except ValueError:
             pass
+        else:
+            if self._unix is None:
+                self._unix = value if value * self._scale >= EPOCH_MIN_S else 0
+                if self._unix:
+                    self.start = self.start or epoch(value, self.spec.time_unit, column=self.spec.time)
+            return (value - self._unix) * self._scale
         try:
-            stamp = (dt.datetime.strptime(cell, self.spec.time_format) if self.spec.time_format
-                     else dt.datetime.fromisoformat(cell))
+            stamp = (dt.datetime.strptime(_FINER_THAN_US.sub(r"\1", cell), self.spec.time_format)
+                     if self.spec.time_format else dt.datetime.fromisoformat(cell))
         except ValueError:
             return None
         if stamp.tzinfo is None:

@@ -28,7 +28,7 @@ from fieldtest.io.runconfig import SourceSpec
 
 #: A number as text exports write one (either decimal mark); ``fieldtest init`` sniffs with these too.
 NUMBER = re.compile(r"^[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?$")
-_INTEGER = re.compile(r"^[+-]?\d+$")
+INTEGER = re.compile(r"^[+-]?\d+$")
 DECIMAL_COMMA = re.compile(r"^[+-]?\d*,\d+([eE][+-]?\d+)?$")
 DELIMITERS = (",", ";", "\t", "|")
 
@@ -209,7 +209,7 @@ def _time_kind(cell: str, spec: SourceSpec) -> str:
         if spec.decimal == "." and DECIMAL_COMMA.match(cell):
             raise IngestError(f"has a decimal comma in its first time cell {cell!r}", column=spec.time,
                               hint="Set decimal = ','.")
-        return "int" if _INTEGER.match(cell) and spec.time_unit != "s" else "float"
+        return "int" if INTEGER.match(cell) and spec.time_unit != "s" else "float"
     try:
         stamp = dt.datetime.fromisoformat(cell)
     except ValueError:
