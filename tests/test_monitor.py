@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -401,7 +402,7 @@ def test_units_come_from_the_units_row_and_are_checked_against_run_toml(tmp_path
     assert got.columns["lateral"].tolist() == [0.02] and got.columns["roll"].tolist() == [1.0]
     wrong = spec.model_copy(update={"channels": {"roll": spec.channels["roll"],
                                                  "lateral": spec.channels["lateral"].model_copy(update={"unit": "m"})}})
-    with pytest.raises(IngestError, match="declares 'y' in 'mm' but run.toml says unit = 'm'"):
+    with pytest.raises(IngestError, match=r"the file declares lateral in '\[mm\]' but run.toml says unit = 'm'"):
         LogFeed(FileFollower(log, from_start=True), LineParser(wrong, file=str(log))).poll()
 
 
@@ -426,7 +427,10 @@ _NAMES = ("time", "roll", "lateral")
     (_STAMPS, "utf-8", {}, _NAMES),
     (_DIADEM, "utf-8", {"delimiter": ";", "time_format": "%d.%m.%Y %H:%M:%S,%f"}, ("Zeit", "Roll", "Lateral")),
     (_EPOCH, "utf-8", {"time_unit": "us"}, ("t_us", "roll", "lateral")),
-], ids=["imc", "catman", "utf8-bom", "quoted-numbers", "iso-stamps", "7-digit-fractions", "unix-microseconds"])
+    ("#time|roll|lateral\n" + _ROWS.replace(",", "|"), "utf-8", {"delimiter": "|", "comment": ""},
+     ("#time", "roll", "lateral")),
+], ids=["imc", "catman", "utf8-bom", "quoted-numbers", "iso-stamps", "7-digit-fractions", "unix-microseconds",
+        "hash-header"])
 def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, keys, names):
     """An imc export (quoted cells, cp1252 with its degree sign, decimal commas), a catman export with a comment
     line, a UTF-8 file with a byte-order mark, a log that quotes every cell, ISO stamps: the monitor's follower
@@ -441,9 +445,10 @@ def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, key
     run.mkdir()
     (run / "p.csv").write_bytes(text.encode(encoding))
     time, roll, lat = names
-    units = ({}, {}) if keys.get("units_row") else ({"unit": "deg"}, {"unit": "mm"})
-    source = {"format": "csv", "file": "p.csv", "time": time, **keys,
-              "channels": {"roll": {"column": roll, **units[0]}, "lateral": {"column": lat, **units[1]}}}
+    lateral = {} if keys.get("units_row") else {"unit": "mm"}  # else from the units row
+    source = {"format": "csv", "file": "p.csv", "time": time, **keys,  # roll in counts of 0.01 deg, less 0.5 deg
+              "channels": {"roll": {"column": roll, "scale": 0.01, "offset": -0.5, "unit": "deg"},
+                           "lateral": {"column": lat, **lateral}}}
     (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": source}}))
     outcome, tables = ingest(run, tmp_path / "out")
     assert outcome.ok, outcome.errors
@@ -455,6 +460,32 @@ def test_a_followed_log_is_read_as_ingest_reads_it(tmp_path, text, encoding, key
     np.testing.assert_allclose(got.t, cols["time_s"])
     np.testing.assert_allclose(got.columns["roll"], cols["roll_deg"])
     np.testing.assert_allclose(got.columns["lateral"], cols["lateral_m"])
+
+
+@pytest.mark.parametrize(("units_row", "roll", "says"), [
+    (True, {"column": "roll", "scale": 0.01}, "has scale or offset but no unit"),
+    (False, {"column": "roll"}, "has no unit: run.toml gives none and the file declares none"),
+    (True, {"column": "roll", "unit": "rad"}, "the file declares roll in 'deg' but run.toml says unit = 'rad'"),
+])
+def test_the_follower_resolves_units_as_ingest_does(tmp_path, units_row, roll, says):
+    """The same rules, and the same message, for the units of a log followed and of the same log ingested."""
+    import tomli_w
+    from daq import error_of, ingest
+
+    from fieldtest.errors import FieldtestError
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+    from fieldtest.io.runconfig import SourceSpec
+
+    run = tmp_path / "R"
+    run.mkdir()
+    (run / "p.csv").write_text("t,roll,y\n" + ("s,deg,mm\n" if units_row else "") + "0.0,1.0,2.0\n0.1,1.0,2.0\n")
+    source = {"format": "csv", "file": "p.csv", "time": "t", "units_row": units_row,
+              "channels": {"roll": roll, "lateral": {"column": "y", "unit": "mm"}}}
+    (run / "run.toml").write_text(tomli_w.dumps({"leeward_side": "right", "sources": {"posture": source}}))
+    assert says in error_of(ingest(run, tmp_path / "out")[0])
+    with pytest.raises(FieldtestError, match=re.escape(says)):
+        LogFeed(FileFollower(run / "p.csv", from_start=True), LineParser(SourceSpec.model_validate(source),
+                                                                         file="p.csv")).poll()
 
 
 def test_a_utf16_log_is_refused_with_the_encoding_that_would_do(tmp_path):

@@ -27,12 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fieldtest.core.signals import SIGNALS
 from fieldtest.errors import ConfigError, IngestError
 from fieldtest.io.readers.base import EPOCH_MIN_S, TIME_UNITS, epoch
 from fieldtest.io.readers.csv import INTEGER
 from fieldtest.io.runconfig import SourceSpec
-from fieldtest.io.units import declared_unit, signal_conversion
+from fieldtest.io.units import resolve_unit, signal_conversion
 
 HEADER_SEARCH_LINES = 50
 _FINER_THAN_US = re.compile(r"([.,]\d{6})\d+")  # strptime's %f reads six digits at most
@@ -256,13 +255,12 @@ class LineParser:
         self.columns: dict[str, int] | None = None
         self.time_index: int | None = None
         self.convert: dict[str, tuple[float, float]] = {}
-        for s in signals:
-            ch = spec.channels[s]
-            if ch.unit is not None:
-                self._set_unit(s, ch.unit)
-            elif not spec.units_row:
-                raise ConfigError(f"channel {s} has no unit, and the log no units row", file=file,
-                                  hint=f"Set unit in [sources.posture.channels.{s}], or units_row = true.")
+        if not spec.units_row:  # run.toml alone gives the units: a problem with them is one of configuration
+            for s in signals:
+                try:
+                    self._resolve(s, None)
+                except IngestError as exc:
+                    raise ConfigError(exc.message, **exc.fields) from exc
         self.start: dt.datetime | None = spec.start
         self.zone = zone
         self._scale = TIME_UNITS[spec.time_unit]
@@ -287,25 +285,22 @@ class LineParser:
         self._units_pending = self.spec.units_row
         return True
 
-    def _set_unit(self, signal: str, unit: str) -> None:
+    def _resolve(self, signal: str, declared: str | None) -> None:
+        """The conversion of ``signal`` into internal units, from run.toml's unit and the one the units row
+        declares (``declared``), by the rules and with the messages of ingest."""
         ch = self.spec.channels[signal]
+        try:
+            unit, _ = resolve_unit(signal, ch.unit, declared, scaled=ch.scaled,
+                                   key=f"[sources.posture.channels.{signal}]")
+        except IngestError as exc:
+            raise exc.within(file=self.file, signal=signal, column=ch.column) from exc
         factor, offset = signal_conversion(signal, unit)
         self.convert[signal] = (ch.scale * factor, ch.offset * factor + offset)
 
     def _units(self, cells: list[str]) -> None:
         """The units row: the unit of each channel run.toml gives none, and a check of those it gives."""
         for s, i in self.columns.items():
-            ch = self.spec.channels[s]
-            declared = declared_unit(cells[i] if i < len(cells) else None, SIGNALS[s].kind)
-            if ch.unit is None:
-                if declared is None:
-                    raise IngestError(f"has no unit for {ch.column!r} in its units row", file=self.file,
-                                      hint=f"Set unit in [sources.posture.channels.{s}].")
-                self._set_unit(s, declared)
-            elif declared is not None and not ch.scaled and signal_conversion(s, declared) != \
-                    signal_conversion(s, ch.unit):
-                raise IngestError(f"declares {ch.column!r} in {declared!r} but run.toml says unit = {ch.unit!r}",
-                                  file=self.file, hint=f"Fix unit in [sources.posture.channels.{s}].")
+            self._resolve(s, cells[i] if i < len(cells) else None)
 
     def _time(self, cell: str) -> float | None:
         """Seconds on the logger's clock, from a number (``time_unit``) or a date-time stamp; None if neither.
