@@ -73,6 +73,17 @@ def test_the_spectra_table_gives_each_dominant_frequencys_uncertainty_width_and_
                              _num(s["amplitude"], 3), flag], name
 
 
+def test_the_quality_table_gives_each_sources_measured_rate(run_report):
+    """The simulator logs at 260 Hz exactly (with gaps, which the rate leaves out): 260 Hz, and a deviation
+    of zero, never a "-0.000 %" from the last bits of a float."""
+    out, _, html = run_report
+    section = html[html.index('id="quality"'):html.index('id="histories"')]
+    for source in ("wheelset", "posture"):
+        row = re.search(rf"<tr><td>{source}</td>(.*?)</tr>", section, re.S).group(1)
+        cells = [unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)]
+        assert cells[2:4] == ["260", "+0.000 %"], (source, cells)
+
+
 def test_reports_are_self_contained(sim_campaign):
     out = sim_campaign[0]
     for path in [out / "campaign.html", *out.glob("*/report.html")]:

@@ -78,7 +78,8 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
     for name, q in quality["sources"].items():
         tb = q["timebase"]
         rows.append(cells(name, q["file"], Cell(str(tb["n_samples"]), "num"), Cell(num(tb["rate_hz"], 6), "num"),
-                          Cell(f"{tb['rate_deviation'] * 100:+.3f} %", "num"), Cell(str(len(tb["gaps"])), "num"),
+                          Cell(f"{round(tb['rate_deviation'] * 100, 3) + 0.0:+.3f} %", "num"),  # no "-0.000"
+                          Cell(str(len(tb["gaps"])), "num"),
                           Cell(str(tb["missing_samples"]), "num")))
     blocks: list = [Table(rows, ["source", "file", "samples", "measured rate (Hz)", "deviation", "gaps",
                                  "missing samples"])]
