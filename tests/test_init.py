@@ -87,13 +87,17 @@ def test_camera_with_iso_stamps_at_50_hz(tmp_path):
     assert cols["time_s"].size == t.size and meta["start"].startswith("2016-05-12T14:03:11.250")
 
 
-@pytest.mark.parametrize(("metadata", "start"), [
-    (["Dewesoft X3", "Start time\t12.05.2016 14:03:11.250"], "2016-05-12T14:03:11.250000"),
-    (['"imc FAMOS"', '"Datum:"\t"12.05.2016"', '"Uhrzeit:"\t"14:03:11,250"'], "2016-05-12T14:03:11.250000"),
-    (["DIAdem", "Start\t2016-05-12T14:03:11.250+02:00"], "2016-05-12T12:03:11.250000"),
-    (["Export", "Start time\t05/12/2016 14:03:11"], None),  # day or month first: not read
+@pytest.mark.parametrize(("metadata", "drafted", "start"), [
+    (["Dewesoft X3", "Start time\t12.05.2016 14:03:11.250"], "2016-05-12T14:03:11.250 ", "2016-05-12T14:03:11.250000"),
+    (['"imc FAMOS"', '"Datum:"\t"12.05.2016"', '"Uhrzeit:"\t"14:03:11,250"'], "2016-05-12T14:03:11.250 ",
+     "2016-05-12T14:03:11.250000"),
+    (["DIAdem", "Start\t2016-05-12T14:03:11.250+02:00"], "2016-05-12T14:03:11.250+02:00 ",
+     "2016-05-12T12:03:11.250000"),
+    (["# Recorder", "# Start: 2016-05-12 14:03:11.250 UTC"], "2016-05-12T14:03:11.250+00:00 ",
+     "2016-05-12T14:03:11.250000+00:00"),
+    (["Export", "Start time\t05/12/2016 14:03:11"], None, None),  # day or month first: not read
 ])
-def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, start):
+def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, drafted, start):
     """Exports that give the start above the header get it in the draft, marked CHECK; ingest then uses it."""
     run = tmp_path / "R"
     run.mkdir()
@@ -107,8 +111,22 @@ def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, start):
         assert start_lines == [] and "# start = " in text
         assert tables["posture"][1]["start"] is None
     else:
-        assert len(start_lines) == 1 and f"# CHECK: from the file: {metadata[1]}".replace("\t", "\\t") in text, text
+        assert len(start_lines) == 1 and start_lines[0].startswith(f"start = {drafted} # CHECK: from the file: "), text
+        assert metadata[-1].replace("\t", "\\t") in start_lines[0], text
         assert tables["posture"][1]["start"].startswith(start), text
+
+
+def test_a_start_beside_a_clock_that_does_not_begin_at_zero_says_which_time_it_is(tmp_path):
+    """run.toml's start is the time of time 0; an export's start line may mean its first row, here at 1000 s."""
+    run = tmp_path / "R"
+    run.mkdir()
+    for t0, says in ((1000.0, True), (0.0, False)):
+        rows = [f"{t0 + t:.6f}\t{r:.9f}\t{y * 1000:.9f}" for t, r, y in zip(T, ROLL, LAT)]
+        (run / "posture.txt").write_text("\n".join(["Start time\t12.05.2016 14:03:11", "Time\tRoll\tLateral",
+                                                    "s\tdeg\tmm", *rows]) + "\n")
+        text, _ = draft_run(run)
+        note = "the first row is at 1000 s: if the line gives the first row's time, subtract 1000 s"
+        assert (note in text) is says, text
 
 
 def test_a_camera_stamped_in_milliseconds_gets_its_own_rate(tmp_path):

@@ -90,10 +90,13 @@ def _source_lines(role: str, d: SourceDraft, todo: list[str]) -> list[str]:
         lines.append(f"nominal_rate_hz = {round(d.rate_hz, 3):g}  # CHECK: measured from the first rows")
     if d.start is not None:  # a TOML date-time, local when the file gives no offset
         stamp, line = d.start
-        zone = "" if stamp.tzinfo else "; without an offset it is in `timezone`, else UTC"
+        notes = "" if stamp.tzinfo else "; without an offset it is in `timezone`, else UTC"
+        if d.rate_hz and abs(d.first_time_s) * d.rate_hz > 0.5:  # time 0 is not the first row
+            notes += (f"; start is the time of time 0, and the first row is at {d.first_time_s:g} s: if the line "
+                      f"gives the first row's time, subtract {d.first_time_s:g} s")
         spec = "milliseconds" if stamp.microsecond % 1000 == 0 else "microseconds"
         shown = line.replace("\t", "\\t")  # a comment holds no tab that would not be seen
-        lines.append(f"start = {stamp.isoformat(timespec=spec)}  # CHECK: from the file: {shown}{zone}")
+        lines.append(f"start = {stamp.isoformat(timespec=spec)}  # CHECK: from the file: {shown}{notes}")
     else:
         lines.append("# start = 2016-05-12T14:03:11.250  # the wall-clock time of time 0, if the file has none")
     missing = [s for s in required_signals(role) if s not in d.signals()]

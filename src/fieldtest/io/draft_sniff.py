@@ -25,7 +25,7 @@ _DMY = re.compile(r"^\d{2}\.\d{2}\.\d{4} \d{2}:\d{2}:\d{2}([.,]\d+)?$")
 #: "Start;2016-05-12 14:03:11"), or a date line and a time line ("Datum: 12.05.2016", "Zeit: 14:03:11").
 _STAMP_WORDS = re.compile(r"start|begin|trigger|record|aufnahme|messung|date|datum|time|zeit|uhrzeit", re.I)
 _DATE = r"(?P<date>\d{4}-\d{2}-\d{2}|\d{4}/\d{2}/\d{2}|\d{2}\.\d{2}\.\d{4})"
-_CLOCK = r"(?P<clock>\d{2}:\d{2}:\d{2}(?:[.,]\d+)?)(?P<zone>Z|[+-]\d{2}:?\d{2})?"
+_CLOCK = r"(?P<clock>\d{2}:\d{2}:\d{2}(?:[.,]\d+)?)(?P<zone>Z|[+-]\d{2}:?\d{2}| ?UTC| ?GMT)?"
 _ALONE = r"(?<![\w.:/-]){}(?!\w|:|[.,/-]\w)"  # not part of a name or a number ("R01_2016-05-12.bin")
 _STAMP_IN_LINE = re.compile(_ALONE.format(rf"{_DATE}(?:[T ]+{_CLOCK})?"))
 _CLOCK_IN_LINE = re.compile(_ALONE.format(_CLOCK))
@@ -55,6 +55,7 @@ class SourceDraft:
     rate_hz: float | None = None
     unmapped: list[str] = field(default_factory=list)
     start: tuple[dt.datetime, str] | None = None  # a start stamp the file's metadata lines give, and those lines
+    first_time_s: float = 0.0  # the first row's time on the source's clock
 
     def signals(self) -> set[str]:
         return {g.signal for g in self.channels}
@@ -155,6 +156,7 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
         out.rate_hz = _measured_rate(seconds)
         if seconds and seconds[0] < EPOCH_MIN_S:  # Unix times carry their start; a `start` would override it
             out.start = _metadata_start(lines[:header_at])
+            out.first_time_s = seconds[0]
     taken: set[str] = set()
     for i, name in enumerate(names):
         if i == time_i or not name:
@@ -232,6 +234,7 @@ def _stamp(date: str, clock: str, zone: str | None) -> dt.datetime:
            else dt.datetime.strptime(date.replace("/", "-"), "%Y-%m-%d"))
     whole, _, fraction = clock.replace(",", ".").partition(".")
     clock = whole + (f".{fraction[:6]:0<6}" if fraction else "")  # to the microsecond
+    zone = "+00:00" if zone and zone.strip() in ("UTC", "GMT") else zone
     return dt.datetime.fromisoformat(f"{day:%Y-%m-%d}T{clock}{zone or ''}")
 
 
