@@ -514,6 +514,31 @@ def test_a_log_without_the_time_column_in_its_header_says_so(tmp_path):
         feed.poll()
 
 
+def test_a_folder_without_files_of_run_tomls_suffix_says_what_it_holds(tmp_path):
+    """The logger writes .txt files where run.toml names a .csv: the monitor says which files it waits for, and
+    which it sees, instead of waiting in silence."""
+    from click.testing import CliRunner
+
+    from fieldtest.cli.main import cli
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "part-0001.txt").write_text("t,roll,y\n0.0,1.0,2.0\n")
+    (logs / "run.toml").write_text('leeward_side = "right"\n[sources.posture]\nformat = "csv"\nfile = "live.csv"\n'
+                                   'time = "t"\nchannels.roll = {column = "roll", unit = "deg"}\n'
+                                   'channels.lateral = {column = "y", unit = "mm"}\n')
+    result = CliRunner().invoke(cli, ["monitor", str(logs), "--coefficients", str(_coefficients(tmp_path / "c.json")),
+                                      "--seconds", "0.3", "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert (f"following {logs}: its files matching *.csv (the suffix of file = 'live.csv' in [sources.posture]), in "
+            "name order; none there yet, and it holds 1 other file(s) (part-0001.txt): if the logger "
+            "writes those, give file a name with their suffix") in result.stderr
+    (logs / "live-0001.csv").write_text("t,roll,y\n0.0,1.0,2.0\n")
+    result = CliRunner().invoke(cli, ["monitor", str(logs), "--coefficients", str(tmp_path / "c.json"),
+                                      "--seconds", "0.3", "--quiet"])
+    assert "*.csv (the suffix of file = 'live.csv' in [sources.posture]), in name order\n" in result.stderr
+
+
 def test_a_log_that_does_not_exist_yet_is_named_with_the_way_to_wait_for_it(tmp_path):
     from fieldtest.errors import IngestError
     from fieldtest.io.follow import FileFollower

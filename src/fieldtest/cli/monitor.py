@@ -34,6 +34,20 @@ def _source(source: str, run_toml: Path | None, replay: Path | None):
     return load_run_config(run_toml.parent) if run_toml.name == RUN_FILE else _config_file(run_toml), Path(source)
 
 
+def _folder_note(follower, file: str) -> str:
+    """What the monitor takes from a folder: its files with the suffix of run.toml's file, and whether there are any."""
+    note = (f"fieldtest monitor: following {follower.folder}: its files matching {follower.pattern} (the suffix of "
+            f"file = {file!r} in [sources.posture]), in name order")
+    if follower.files():
+        return note
+    others = sorted(p.name for p in follower.folder.iterdir() if p.is_file() and p.name != "run.toml")
+    if not others:
+        return note + "; none there yet"
+    shown = ", ".join(others[:3]) + (", …" if len(others) > 3 else "")
+    return (note + f"; none there yet, and it holds {len(others)} other file(s) ({shown}): if the logger writes "
+            "those, give file a name with their suffix")
+
+
 def _config_file(path: Path):
     from fieldtest.io.runconfig import parse_run_config
 
@@ -109,6 +123,7 @@ def monitor(source: str | None, coefficients_file: Path, run_toml: Path | None, 
                 follower = StdinFollower()
             elif path.is_dir():
                 follower = FolderFollower(path, f"*{Path(spec.file).suffix or '.csv'}", from_start=from_start)
+                click.echo(_folder_note(follower, spec.file), err=True)
             else:
                 follower = FileFollower(path, from_start=from_start)
             feed = LogFeed(follower, parser)

@@ -119,14 +119,15 @@ class FolderFollower:
 
     def __init__(self, folder: Path, pattern: str = "*", *, from_start: bool = False) -> None:
         self.folder, self.pattern = folder, pattern
-        files = self._files()
+        files = self.files()
         if not files:
             self.current = None
         else:
             first = files[0] if from_start else files[-1]
             self.current = _Tail(first, from_start=from_start)
 
-    def _files(self) -> list[Path]:
+    def files(self) -> list[Path]:
+        """The folder's files that match the pattern, in name order."""
         return sorted(p for p in self.folder.glob(self.pattern) if p.is_file())
 
     def head(self) -> list[bytes]:
@@ -135,14 +136,14 @@ class FolderFollower:
     def poll(self) -> Poll:
         poll = Poll([])
         if self.current is None:
-            files = self._files()
+            files = self.files()
             if not files:
                 return poll
             self.current = _Tail(files[0], from_start=True)
         poll.new_file = self.current.at_start
         self.current.at_start = False
         poll.lines += self.current.read()
-        later = [p for p in self._files() if p.name > self.current.path.name]
+        later = [p for p in self.files() if p.name > self.current.path.name]
         if later:  # the logger moved on: finish this file, then start the next
             poll.lines += self.current.read()
             if self.current.buffer:
