@@ -40,6 +40,14 @@ def test_missing_file(run, tmp_path):
         _ingest(run, tmp_path)
 
 
+def test_a_file_named_in_another_case_gets_the_name_it_has(run, tmp_path):
+    """A campaign copied from Windows, whose run.toml says Posture.csv for posture.csv."""
+    _edit_toml(run, 'file = "posture.csv"', 'file = "Posture.csv"')
+    with pytest.raises(IngestError, match=r"Posture\.csv: source 'posture': file not found\. Check 'file' in "
+                                          r"run\.toml\. Did you mean 'posture\.csv'\?"):
+        _ingest(run, tmp_path)
+
+
 def test_missing_required_channel_in_toml(run, tmp_path):
     _edit_toml(run, "[sources.posture.channels.lateral]", "[sources.posture.channels.yaw]")
     with pytest.raises(IngestError, match=r"run\.toml: source 'posture', signal 'lateral': required signal"):

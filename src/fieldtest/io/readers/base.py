@@ -101,7 +101,11 @@ def interruptibly(call: Callable[[], T]) -> T:
 def check_file(path: Path, *, source: str) -> None:
     """The source file exists and is not empty."""
     if not path.is_file():
-        raise IngestError("file not found", file=str(path), source=source, hint="Check 'file' in run.toml.")
+        folder = path.parent
+        near = did_you_mean(path.name, [p.name for p in folder.iterdir() if p.is_file() and p.name != "run.toml"]) \
+            if folder.is_dir() else ""
+        hint = "Check 'file' in run.toml." + (f" {near}" if near.startswith("Did you mean") else "")
+        raise IngestError("file not found", file=str(path), source=source, hint=hint)
     if path.stat().st_size == 0:
         raise IngestError("file is empty (0 bytes)", file=str(path), source=source)
 
