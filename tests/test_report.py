@@ -230,6 +230,38 @@ def test_report_command_takes_one_runs_folder(sim_campaign):
     assert (out / "campaign.html").stat().st_mtime_ns == campaign
 
 
+def test_report_command_leaves_predict_runs_alone(sim_campaign, tmp_path):
+    """A `fieldtest predict` run has no calibration to report: `report` says so, and writes nothing into it
+    (it wrote a calibration report of empty sections, and a report stage into the predict run's lock record)."""
+    import shutil
+    import tomllib
+
+    import tomli_w
+
+    out = sim_campaign[0]
+    service = tmp_path / "service" / "PULSE"
+    shutil.copytree(out.parent / "raw" / "PULSE", service)
+    doc = tomllib.loads((service / "run.toml").read_text())
+    (service / doc["sources"].pop("wheelset")["file"]).unlink()  # a service train: posture only
+    (service / "run.toml").write_text(tomli_w.dumps(doc))
+    pred = tmp_path / "pred"
+    result = CliRunner().invoke(cli, ["predict", str(service.parent), "--coefficients", str(out / "coefficients.json"),
+                                      "--out", str(pred)])
+    assert result.exit_code == 0, result.output
+    before = {p: p.read_bytes() for p in (pred / "PULSE").rglob("*") if p.is_file()}
+    for folder in (pred, pred / "PULSE"):
+        result = CliRunner().invoke(cli, ["report", str(folder), "--no-pdf"])
+        assert result.exit_code == 2
+        assert f"{folder} holds only `fieldtest predict` runs, which have no report" in result.output
+    assert {p: p.read_bytes() for p in (pred / "PULSE").rglob("*") if p.is_file()} == before
+    shutil.copytree(out / "PULSE", pred / "CAL")  # beside a calibration run, which is rebuilt
+    result = CliRunner().invoke(cli, ["report", str(pred), "--no-pdf"])
+    assert result.exit_code == 0, result.output
+    assert result.stdout.split() == [str(pred / "CAL" / "report.html")]
+    assert f"{pred / 'PULSE'}: skipped: a `fieldtest predict` run has no report" in result.stderr
+    assert {p: p.read_bytes() for p in (pred / "PULSE").rglob("*") if p.is_file()} == before
+
+
 def test_failed_run_still_gets_a_report_with_its_error(tmp_path):
     from synth import write_simple_run
 

@@ -38,9 +38,17 @@ def report(out: Path, pdf: bool, wait: bool, verbose: bool) -> None:
     one_run = (out / "results.json").is_file()  # OUT/RUN_ID: that run's report alone
     runs = [out] if one_run else sorted(p.parent for p in out.glob("*/results.json"))
     campaign = not one_run and (out / "campaign.json").is_file()
+    predicted = [root for root in runs if "predict" in RunLock(root).stages]  # posture only: no calibration report
+    runs = [root for root in runs if root not in predicted]
     if not runs and not campaign:
+        if predicted:
+            raise click.UsageError(f"{out} holds only `fieldtest predict` runs, which have no report; their "
+                                   "predictions are in their results.json")
         raise click.UsageError(f"{out} holds no run results (no results.json in it or in a folder in it); "
                                "run `fieldtest run` first")
+    for root in predicted:
+        click.echo(f"{root}: skipped: a `fieldtest predict` run has no report; its prediction is in its "
+                   "results.json", err=True)
     with out_lock(out.parent if one_run else out, wait=wait):  # the OUT that `fieldtest run` writes
         rebuilds = [(root, "report", build_run_report) for root in runs]
         if campaign:
