@@ -288,6 +288,21 @@ def test_a_followed_file_that_is_truncated_is_read_again_from_its_start(tmp_path
     assert feed.poll().t.tolist() == [5.0]
 
 
+def test_a_truncated_log_skips_its_metadata_lines_again(tmp_path):
+    """A logger that starts its file over writes its metadata lines (skip_rows) again: they are skipped, not
+    counted as lines that could not be read."""
+    from fieldtest.io.follow import FileFollower, LineParser, LogFeed
+
+    log = tmp_path / "p.csv"
+    log.write_text("Logger X\nStart 2016-05-12\nt,roll,y\n0.0,1.0,2.0\n0.1,1.1,2.1\n")
+    feed = LogFeed(FileFollower(log, from_start=True), LineParser(_spec(skip_rows=2), file=str(log)))
+    assert feed.poll().bad_lines == 0
+    log.write_text("Logger X\nStart 2016-05-12\nt,roll,y\n5.0,3.0,4.0\n")  # truncated, and written anew
+    assert "truncated" in feed.poll().notes
+    got = feed.poll()
+    assert got.t.tolist() == [5.0] and got.bad_lines == 0
+
+
 def test_a_follower_started_late_resumes_at_the_end_with_the_files_header(tmp_path):
     from fieldtest.io.follow import FileFollower, LineParser, LogFeed
 

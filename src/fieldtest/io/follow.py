@@ -107,6 +107,7 @@ class FileFollower:
         elif st.st_size < self.tail.fh.tell():
             self.tail.fh.seek(0)
             self.tail.buffer = b""
+            self.tail.at_start = True  # the file starts over: its metadata lines (skip_rows) come again
             poll.notes.append("truncated")
         return poll
 
