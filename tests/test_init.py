@@ -95,6 +95,8 @@ def test_camera_with_iso_stamps_at_50_hz(tmp_path):
      "2016-05-12T12:03:11.250000"),
     (["# Recorder", "# Start: 2016-05-12 14:03:11.250 UTC"], "2016-05-12T14:03:11.250+00:00 ",
      "2016-05-12T14:03:11.250000+00:00"),
+    (["Export date\t2016-05-13 08:00:00", "Start\t2016-05-12 14:03:11.250"], "2016-05-12T14:03:11.250 ",
+     "2016-05-12T14:03:11.250000"),  # the start, not the day of the export
     (["Export", "Start time\t05/12/2016 14:03:11"], None, None),  # day or month first: not read
 ])
 def test_a_start_in_the_metadata_lines_is_drafted(tmp_path, metadata, drafted, start):

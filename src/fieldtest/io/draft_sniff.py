@@ -23,7 +23,8 @@ _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}([.,]\d+)?)?(Z|[+-]\
 _DMY = re.compile(r"^\d{2}\.\d{2}\.\d{4} \d{2}:\d{2}:\d{2}([.,]\d+)?$")
 #: A start stamp in a metadata line above the header ("Start time<TAB>04.03.2026 10:15:00.000",
 #: "Start;2016-05-12 14:03:11"), or a date line and a time line ("Datum: 12.05.2016", "Zeit: 14:03:11").
-_STAMP_WORDS = re.compile(r"start|begin|trigger|record|aufnahme|messung|date|datum|time|zeit|uhrzeit", re.I)
+_START_WORDS = re.compile(r"start|begin|trigger|record|aufnahme|messung", re.I)
+_STAMP_WORDS = re.compile(r"date|datum|time|zeit", re.I)
 _DATE = r"(?P<date>\d{4}-\d{2}-\d{2}|\d{4}/\d{2}/\d{2}|\d{2}\.\d{2}\.\d{4})"
 _CLOCK = r"(?P<clock>\d{2}:\d{2}:\d{2}(?:[.,]\d+)?)(?P<zone>Z|[+-]\d{2}:?\d{2}| ?UTC| ?GMT)?"
 _ALONE = r"(?<![\w.:/-]){}(?!\w|:|[.,/-]\w)"  # not part of a name or a number ("R01_2016-05-12.bin")
@@ -209,12 +210,14 @@ def _stamp_seconds(cells: list[str], time_format: str | None) -> list[float]:
 def _metadata_start(lines: list[str]) -> tuple[dt.datetime, str] | None:
     """A start stamp in the metadata lines above the header, and the line(s) it was read from.
 
-    A line that names a start, a date or a time and holds a date with its clock time; else a
-    date line and a clock-time line. Day-first dates (``12.05.2016``) and year-first ones
-    (``2016-05-12``, ``2016/05/12``); a date with slashes and the year last is ambiguous
-    (day or month first) and is not read.
+    A line that names a start and holds a date with its clock time, else one that names a date
+    or a time (an export date is not taken over a start); else a date line and a clock-time
+    line. Day-first dates (``12.05.2016``) and year-first ones (``2016-05-12``,
+    ``2016/05/12``); a date with slashes and the year last is ambiguous (day or month first)
+    and is not read.
     """
-    named = [line for line in lines if _STAMP_WORDS.search(line)]
+    starts = [line for line in lines if _START_WORDS.search(line)]
+    named = starts + [line for line in lines if _STAMP_WORDS.search(line) and line not in starts]
     date_line = clock_line = None
     for line in named:
         m = _STAMP_IN_LINE.search(line)
