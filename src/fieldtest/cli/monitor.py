@@ -40,9 +40,9 @@ def _folder_note(follower, file: str) -> str:
             f"file = {file!r} in [sources.posture]), in name order")
     if follower.files():
         return note
-    from fieldtest.io.runconfig import RUN_FILE
+    from fieldtest.io.runconfig import data_files
 
-    others = sorted(p.name for p in follower.folder.iterdir() if p.is_file() and p.name != RUN_FILE)
+    others = [p.name for p in data_files(follower.folder)]
     if not others:
         return note + "; none there yet"
     shown = ", ".join(others[:3]) + (", …" if len(others) > 3 else "")

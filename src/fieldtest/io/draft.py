@@ -17,6 +17,7 @@ from fieldtest.core.signals import required_signals, signals_for
 from fieldtest.errors import IngestError
 from fieldtest.io.draft_names import match_signal
 from fieldtest.io.draft_sniff import SourceDraft, sniff
+from fieldtest.io.runconfig import data_files
 
 __all__ = ["draft_run", "match_signal", "sniff"]
 
@@ -30,7 +31,7 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
         When no file in the folder can be read as a wheelset or posture log.
     """
     drafts, skipped = [], []
-    for path in sorted(p for p in run_dir.iterdir() if p.is_file() and p.name != "run.toml"):
+    for path in data_files(run_dir):
         try:
             found = sniff(path, run_dir)
         except IngestError as exc:

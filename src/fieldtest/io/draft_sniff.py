@@ -235,9 +235,7 @@ def _metadata_start(lines: list[str]) -> tuple[dt.datetime, str] | None:
 def _stamp(date: str, clock: str, zone: str | None) -> dt.datetime:
     day = (dt.datetime.strptime(date, "%d.%m.%Y") if "." in date
            else dt.datetime.strptime(date.replace("/", "-"), "%Y-%m-%d"))
-    whole, _, fraction = clock.replace(",", ".").partition(".")
-    clock = whole + (f".{fraction[:6]:0<6}" if fraction else "")  # to the microsecond
-    zone = "+00:00" if zone and zone.strip() in ("UTC", "GMT") else zone
+    zone = "+00:00" if zone and zone.strip() in ("UTC", "GMT") else zone  # fromisoformat: any fraction, either mark
     return dt.datetime.fromisoformat(f"{day:%Y-%m-%d}T{clock}{zone or ''}")
 
 

@@ -233,6 +233,11 @@ def find_run_dirs(raw: Path) -> list[Path]:
 
 
 
+def data_files(folder: Path) -> list[Path]:
+    """The files in a run folder (or a logger's folder) other than its run.toml, in name order."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.name != RUN_FILE)
+
+
 def campaign_folder(raw: Path) -> Path:
     """The campaign folder of ``raw``: ``raw`` itself, or its parent when ``raw`` is a run folder."""
     return raw.parent if (raw / RUN_FILE).is_file() else raw

@@ -4,6 +4,7 @@ scenario and batch files, parameters)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
@@ -14,13 +15,15 @@ from fieldtest.io.suggest import did_you_mean
 Model = TypeVar("Model", bound=BaseModel)
 
 
-def validated(model: type[Model], data: dict, *, file: str | None = None, prefix: str = "") -> Model:
+def validated(model: type[Model], data: dict, *, file: str | None = None, prefix: str = "",
+              where: Callable[[ValidationError], str] | None = None) -> Model:
     """``model`` validated from ``data``, or a ConfigError that names ``file`` and, after
-    ``prefix``, every problem (:func:`problems`)."""
+    ``prefix``, every problem (:func:`problems`). For data merged from several places,
+    ``where(exc)`` names those that set the keys in error (``file`` when it names none)."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(prefix + problems(exc, model), file=file) from exc
+        raise ConfigError(prefix + problems(exc, model), file=(where and where(exc)) or file) from exc
 
 
 def problems(exc: ValidationError, model: type[BaseModel]) -> str:

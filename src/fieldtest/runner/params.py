@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
-
-from pydantic import ValidationError
+from typing import TYPE_CHECKING, Any
 
 from fieldtest.data import data_path
 from fieldtest.errors import ConfigError
 from fieldtest.io.runconfig import campaign_folder, read_toml
-from fieldtest.io.validation import problems
+from fieldtest.io.validation import validated
 from fieldtest.stages.params import Params
+
+if TYPE_CHECKING:
+    from pydantic import ValidationError
 
 PIPELINE_FILE = data_path("params.toml")
 #: The campaign configuration file a campaign folder may hold.
@@ -84,11 +85,8 @@ def load_params(*, pipeline_file: Path | None = PIPELINE_FILE, config: Path | No
     for _, layer in layers:
         merged = _merge(merged, layer)
     sources = [label for label, _ in layers]
-    try:
-        return Params.model_validate(merged), sources
-    except ValidationError as exc:
-        raise ConfigError(problems(exc, Params), file=_setters(layers, exc) or ", ".join(sources) or "parameters") \
-            from exc
+    return validated(Params, merged, file=", ".join(sources) or "parameters",
+                     where=lambda exc: _setters(layers, exc)), sources
 
 
 def _setters(layers: list[tuple[str, dict]], exc: ValidationError) -> str:

@@ -19,7 +19,7 @@ from typing import NamedTuple, Protocol, TypeVar
 import numpy as np
 
 from fieldtest.errors import IngestError
-from fieldtest.io.runconfig import RUN_FILE, SourceSpec
+from fieldtest.io.runconfig import SourceSpec, data_files
 from fieldtest.io.suggest import did_you_mean
 
 #: A numeric time at or beyond 1980-01-01 (in seconds, after ``time_unit``) is an epoch, not a run clock.
@@ -101,9 +101,7 @@ def interruptibly(call: Callable[[], T]) -> T:
 def check_file(path: Path, *, source: str) -> None:
     """The source file exists and is not empty."""
     if not path.is_file():
-        folder = path.parent
-        near = did_you_mean(path.name, [p.name for p in folder.iterdir() if p.is_file() and p.name != RUN_FILE]) \
-            if folder.is_dir() else ""
+        near = did_you_mean(path.name, [p.name for p in data_files(path.parent)]) if path.parent.is_dir() else ""
         hint = "Check 'file' in run.toml." + (f" {near}" if near.startswith("Did you mean") else "")
         raise IngestError("file not found", file=str(path), source=source, hint=hint)
     if path.stat().st_size == 0:
