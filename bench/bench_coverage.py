@@ -160,6 +160,53 @@ def frequency_coverage(rng, trials: int) -> list[tuple[str, int, int]]:
     return rows
 
 
+def clock_coverage(rng, trials: int) -> list[tuple[str, int, int]]:
+    """C and E intervals when the clocks are aligned by cross-correlation, as the sync stage does.
+
+    The lateral displacement follows roll through a 0.1 s first-order lag, a phase such as a
+    car body's sway modes put between them (it is what makes E sensitive to the clock). The
+    posture is logged on its own clock (an offset of 2–3 s and a drift within ±60 ppm),
+    cross-correlation finds the map and its standard error, the posture is put on the wheelset
+    clock by that map, and D3 is fitted with and without the clock's part of the intervals.
+    """
+    from fieldtest.core.dsp import lowpass
+    from fieldtest.core.models import MODELS
+    from fieldtest.core.regression import clock_sensitivity, fit_model
+    from fieldtest.core.sync import sync_by_xcorr
+
+    spec, n, step = MODELS["D3"], int(DURATION_S * FS), int(FS / FIT_FS)
+    t_w = np.arange(n) / FS
+    hits = {(key, part): 0 for key in ("C_per_deg", "E_per_m") for part in ("HAC", "clock")}
+    lag_b, lag_a = signal.bilinear([1.0], [0.1, 1.0], FS)
+    for _ in range(trials):
+        roll, lat = posture(rng, n)
+        lat = signal.lfilter(lag_b, lag_a, lat)
+        D = C_TRUE * roll + E_TRUE * lat + J_TRUE + residual(rng, n, "ar1")
+        offset, drift = 2.0 + rng.uniform(0, 1), rng.uniform(-60, 60)
+        t_p = np.arange(int((DURATION_S - 4.0) * FS)) / FS
+        at_w = offset + (1 + drift * 1e-6) * t_p
+        logged = {"roll_deg": np.interp(at_w, t_w, roll), "lateral_m": np.interp(at_w, t_w, lat)}
+        clock = sync_by_xcorr(t_w, D, t_p, logged, coarse_offset_s=offset + 0.7, search_s=5.0, sfreq_hz=FS,
+                              window_s=30.0)
+        back = (t_w - clock.offset_s) / (1 + clock.drift_ppm * 1e-6)  # each wheelset time on the posture clock
+        ok = (back >= t_p[0]) & (back <= t_p[-1])
+        f = {k: lowpass(np.interp(back[ok], t_p, v), sfreq_hz=FS, cutoff_hz=2.0) for k, v in logged.items()}
+        f["D"] = lowpass(D[ok], sfreq_hz=FS, cutoff_hz=2.0)
+        rates = {k: np.gradient(f[k], t_w[ok])[::step] for k in ("roll_deg", "lateral_m")}
+        cols = {k: f[k][::step] for k in ("roll_deg", "lateral_m")}
+        fit = fit_model(spec, cols, f["D"][::step])
+        sens = clock_sensitivity(spec, lambda cols=cols, rates=rates, y=f["D"][::step]: iter(
+            [({**cols, "d roll": rates["roll_deg"], "d lat": rates["lateral_m"]}, y)]),
+            fit.coefficients, {"roll_deg": "d roll", "lateral_m": "d lat"})
+        widened = fit.with_clock(sens, clock.offset_se_s, clock.offset_se_dof)
+        for key, true in (("C_per_deg", C_TRUE), ("E_per_m", E_TRUE)):
+            for part, used in (("HAC", fit), ("clock", widened)):
+                lo, hi = used.ci95[key]
+                hits[key, part] += lo <= true <= hi
+    return [(f"{key[0]} interval, clocks by cross-correlation, {'HAC alone' if part == 'HAC' else 'with the clock'}",
+             h, trials) for (key, part), h in hits.items()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=100, help="runs (campaigns) per figure")
@@ -168,7 +215,8 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     # pooling's share is the one whose target sits closest to nominal: three times the campaigns
     rows = (coefficient_coverage(rng, args.trials) + pooled_coverage(rng, 3 * args.trials)
-            + band_coverage(rng, max(1, args.trials // 4)) + frequency_coverage(rng, args.trials))
+            + band_coverage(rng, max(1, args.trials // 4)) + frequency_coverage(rng, args.trials)
+            + clock_coverage(rng, args.trials))
     print(f"coverage on simulated runs (seed {args.seed}); nominal 95 % unless said otherwise\n")
     print("| what | covered | trials | share | 95 % binomial interval |")
     print("|---|---:|---:|---:|---|")

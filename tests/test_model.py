@@ -312,3 +312,107 @@ def test_a_pulse_synced_run_reports_what_xcorr_sync_would_do(sim_campaign, run):
     assert effect["C_change"] == pytest.approx(effect["C_per_deg_xcorr"] / res["fits"]["D3"]["C_per_deg"] - 1)
     assert any("would change by" in n for n in res["notes"])
     assert not any("about 0.1 s" in w for w in res["warnings"])
+
+
+# --- the clock offset's uncertainty in the intervals ------------------------------------
+
+
+def _moved_posture(seed: int = 3):
+    """Roll and lateral of a broadband motion as exact functions of time, and D on the wheelset clock."""
+    rng = np.random.default_rng(seed)
+    freqs, phases = rng.uniform(0.2, 1.5, 12), rng.uniform(0, 2 * np.pi, (2, 12))
+    roll = lambda t: np.sin(2 * np.pi * freqs * t[:, None] + phases[0]).sum(1)  # noqa: E731
+    lat = lambda t: 0.01 * np.sin(2 * np.pi * freqs * t[:, None] + phases[1]).sum(1)  # noqa: E731
+    t = np.arange(0, 200, 1 / 260)  # np.gradient at the full rate, as the fit stage takes it
+    D = 0.13 * roll(t) + 1.8 * lat(t) + 0.05 + 0.01 * rng.standard_normal(t.size)
+    return roll, lat, t, D
+
+
+def test_clock_sensitivity_is_the_change_of_a_refit_with_the_posture_moved():
+    from fieldtest.core.models import least_squares
+    from fieldtest.core.regression import clock_sensitivity
+
+    roll, lat, t, D = _moved_posture()
+    spec = MODELS["D3"]
+    h = 1e-3  # a larger offset by h puts the posture of t − h at wheelset time t
+
+    def refit(shift):
+        return least_squares(spec, {"roll_deg": roll(t - shift), "lateral_m": lat(t - shift)}, D)
+
+    want = {k: (refit(h)[k] - refit(-h)[k]) / (2 * h) for k in spec.names}
+    cols = {"roll_deg": roll(t), "lateral_m": lat(t),
+            "d roll": np.gradient(roll(t), t), "d lat": np.gradient(lat(t), t)}
+    got = clock_sensitivity(spec, lambda: iter([(cols, D)]), least_squares(spec, cols, D),
+                            {"roll_deg": "d roll", "lateral_m": "d lat"})
+    for k in ("C_per_deg", "E_per_m"):
+        assert got[k] == pytest.approx(want[k], rel=2e-3), k
+    assert abs(want["E_per_m"]) > 1.0  # E does move with the clock: a 10 ms error is > 1 % of it
+
+
+def test_the_clock_offsets_standard_error_widens_the_intervals_in_quadrature():
+    from scipy import stats
+
+    roll, lat, t, D = _moved_posture()
+    fit = fit_model(MODELS["D3"], {"roll_deg": roll(t), "lateral_m": lat(t)}, D)
+    sens = {"C_per_deg": -0.5, "E_per_m": 40.0, "j": 0.0}
+    unknown = fit.with_clock(sens, None)
+    assert unknown.ci95 == fit.ci95 and unknown.se_clock is None and unknown.clock_sensitivity == sens
+    halves = {}
+    for dof in (None, 4):
+        wide = fit.with_clock(sens, 2e-3, dof)
+        for k in ("C_per_deg", "E_per_m"):
+            se_clock = abs(sens[k]) * 2e-3
+            assert wide.se_clock[k] == pytest.approx(se_clock)
+            total = np.hypot(fit.se[k], se_clock)
+            assert wide.se_total[k] == pytest.approx(total)
+            # Welch–Satterthwaite: the t quantile of the sum, from each part's degrees of freedom
+            nu_hac = fit.n_eff[k] - 3
+            nu = total**4 / (fit.se[k] ** 4 / nu_hac + se_clock**4 / (np.inf if dof is None else dof))
+            half = np.diff(wide.ci95[k])[0] / 2
+            assert half == pytest.approx(stats.t.isf(0.025, nu) * total, rel=1e-12)
+            assert np.mean(wide.ci95[k]) == pytest.approx(fit.coefficients[k], rel=1e-12)
+            halves[dof, k] = half
+        assert wide.ci95["j"] == pytest.approx(fit.ci95["j"], rel=1e-12)  # a coefficient the clock does not move
+    assert halves[4, "E_per_m"] > halves[None, "E_per_m"]  # an offset from few windows widens more
+    hac_half = np.diff(fit.ci95["E_per_m"])[0] / 2
+    assert wide.widening()["E_per_m"] == pytest.approx(halves[4, "E_per_m"] / hac_half - 1, rel=1e-12)
+    assert fit.widening()["E_per_m"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_runs_carry_the_clock_in_their_intervals_and_the_campaign_pools_it(sim_campaign):
+    out, _, results = sim_campaign
+    pulse = results["PULSE"]
+    f = pulse["fits"]["D3"]
+    assert pulse["sync"]["offset_se_s"] is not None and 0 < pulse["sync"]["offset_se_s"] < 1e-3
+    for k in ("C_per_deg", "E_per_m"):
+        assert f["se_clock"][k] == pytest.approx(abs(f["clock_sensitivity_per_s"][k]) * pulse["sync"]["offset_se_s"])
+        assert f["se"][k] == pytest.approx(np.hypot(f["se_hac"][k], f["se_clock"][k]))
+    assert any("clock offset's standard error" in n for n in pulse["notes"])
+    # the one-minute XCORR run is too short for drift windows; shorter windows measure its clock
+    xcorr = results["XCORR"]["fits"]["D3"]
+    assert results["XCORR"]["sync"]["offset_se_s"] > pulse["sync"]["offset_se_s"]
+    assert xcorr["se_clock"]["E_per_m"] / xcorr["se_hac"]["E_per_m"] > f["se_clock"]["E_per_m"] / f["se_hac"]["E_per_m"]
+    doc = json.loads((out / "campaign.json").read_text())
+    row = next(r for r in doc["runs"] if r["run_id"] == "PULSE")
+    assert row["fits"]["D3"]["se"] == f["se"]
+    import fieldtest
+
+    table = fieldtest.open(out)["XCORR"].fits
+    assert table.loc[("D3", "E_per_m"), "se_clock"] == xcorr["se_clock"]["E_per_m"]
+    assert table.loc[("D3", "E_per_m"), "se"] == xcorr["se"]["E_per_m"]
+
+
+def test_a_clock_whose_uncertainty_is_unknown_is_said_with_what_10_ms_would_do():
+    from fieldtest.stages.fit import clock_note
+
+    roll, lat, t, D = _moved_posture()
+    fit = fit_model(MODELS["D3"], {"roll_deg": roll(t), "lateral_m": lat(t)}, D)
+    sens = {"C_per_deg": -0.13, "E_per_m": 36.0, "j": 0.0}
+    text, known = clock_note(fit.with_clock(sens, None), {"method": "start", "offset_s": 1.0, "offset_se_s": None})
+    assert not known
+    assert text.startswith("the clock offset's uncertainty is not measured (the start stamps alone): the intervals "
+                           "leave it out")
+    e = fit.coefficients["E_per_m"]
+    assert f"E by {0.01 * 36.0 / e:+.1%}" in text
+    text, known = clock_note(fit.with_clock(sens, 1e-3), {"method": "pulse", "offset_se_s": 1e-3})
+    assert known and "standard error (1 ms) is in the intervals" in text

@@ -141,3 +141,43 @@ def test_periodic_motion_is_flagged_ambiguous_and_stamps_decide():
     assert abs(clock.offset_s - 3.0) < 0.05
     assert any("ambiguous" in w and "the one nearest the expected 3.200 s was taken (3.0" in w
                for w in clock.warnings), clock.warnings
+
+
+@pytest.mark.parametrize("duration_s", [300.0, 60.0])
+def test_the_offsets_standard_error_matches_its_error_for_pulse_and_xcorr(duration_s):
+    """Over many pairs, the error of the mapped time at the middle of the record, in standard errors.
+
+    300 s: the drift windows measure it. 60 s: too short for the drift; four shorter windows
+    measure it, with what the unmeasured drift does along the record (so it is larger).
+    """
+    z = {"pulse": [], "xcorr": []}
+    for seed in range(8):
+        offset, drift = 3.0 + 0.37 * seed, -60.0 + 17.0 * seed
+        pair = Pair(offset_s=offset, drift_ppm=drift, seed=seed, duration_s=duration_s)
+        edges_p = rising_edges(pair.t_p, pair.sync_p)
+        clocks = {
+            "pulse": (sync_by_pulse(rising_edges(pair.t_w, pair.sync_w), edges_p, coarse_offset_s=offset + 1.0,
+                                    search_s=10.0, sfreq_hz=FS), edges_p.mean()),
+            "xcorr": (sync_by_xcorr(pair.t_w, pair.D, pair.t_p, pair.posture, coarse_offset_s=offset + 1.0,
+                                    search_s=10.0, sfreq_hz=FS, window_s=30.0), pair.t_p.mean()),
+        }
+        for method, (clock, middle) in clocks.items():
+            error = clock.to_wheelset(middle) - (offset + (1 + drift * 1e-6) * middle)
+            assert clock.offset_se_s > 0
+            z[method].append(error / clock.offset_se_s)
+        pulse, xcorr = clocks["pulse"][0], clocks["xcorr"][0]
+        assert pulse.offset_se_dof == pulse.details["pairs_fitted"] - 2
+        # a line through the drift windows, or the mean of four shorter ones
+        assert xcorr.offset_se_dof == (xcorr.details["windows"] - 2 if duration_s == 300.0 else 3)
+    for method, values in z.items():
+        assert np.max(np.abs(values)) < 4.0, (method, values)
+        assert 0.25 < np.std(values) < 2.0, (method, values)  # neither blind nor hugely pessimistic
+
+
+def test_start_stamps_leave_the_offsets_uncertainty_unknown_and_xcorr_measures_even_ten_seconds():
+    assert sync_by_start(1.5).offset_se_s is None
+    assert sync_by_start(1.5).to_dict()["offset_se_s"] is None
+    pair = Pair(offset_s=2.0, drift_ppm=0.0, duration_s=14.0, seed=2)  # 10 s of posture: four windows of 2.5 s
+    clock = sync_by_xcorr(pair.t_w, pair.D, pair.t_p, pair.posture, coarse_offset_s=2.5, search_s=3.0,
+                          sfreq_hz=FS, window_s=30.0)
+    assert abs(clock.offset_s - 2.0) < 4 * clock.offset_se_s < 0.01

@@ -149,8 +149,9 @@ class Run:
     @property
     def fits(self) -> pd.DataFrame:
         """Every fitted model's coefficients: one row per (model, coefficient), with the
-        estimate, the HAC standard error and 95 % interval, the OLS interval, the
-        coefficient's effective n, and the model's r², rmse and n."""
+        estimate, its standard errors (HAC's, the clock's, and the two together, which the
+        95 % interval rests on), the OLS interval, the coefficient's effective n, and the
+        model's r², rmse and n."""
         import pandas as pd
 
         rows = []
@@ -158,11 +159,14 @@ class Run:
             for name, ci in fit.get("ci95", {}).items():
                 ols = fit.get("ci95_ols", {}).get(name, (None, None))
                 rows.append({"model": model, "coefficient": name, "estimate": fit.get(name),
-                             "se_hac": fit.get("se_hac", {}).get(name), "ci95_low": ci[0], "ci95_high": ci[1],
+                             "se_hac": fit.get("se_hac", {}).get(name),
+                             "se_clock": (fit.get("se_clock") or {}).get(name), "se": (fit.get("se") or {}).get(name),
+                             "ci95_low": ci[0], "ci95_high": ci[1],
                              "ci95_ols_low": ols[0], "ci95_ols_high": ols[1], "r2": fit.get("r2"),
                              "rmse": fit.get("rmse"), "n": fit.get("n"),
                              "n_eff": (fit.get("n_eff") or {}).get(name)})
-        frame = pd.DataFrame(rows, columns=["model", "coefficient", "estimate", "se_hac", "ci95_low", "ci95_high",
+        frame = pd.DataFrame(rows, columns=["model", "coefficient", "estimate", "se_hac", "se_clock", "se",
+                                            "ci95_low", "ci95_high",
                                             "ci95_ols_low", "ci95_ols_high", "r2", "rmse", "n", "n_eff"])
         return frame.set_index(["model", "coefficient"])
 

@@ -11,7 +11,7 @@ that coefficient*.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,6 +36,49 @@ class Fit:
     n_eff_residual: float
     hac_maxlags: int
     residual_quantiles: tuple[float, float]
+    #: ∂coefficient/∂(clock offset), per second the posture is moved later (:func:`clock_sensitivity`)
+    clock_sensitivity: dict[str, float] | None = None
+    #: the standard error the clock offset's own uncertainty gives each coefficient, when it is known
+    se_clock: dict[str, float] | None = None
+
+    def with_clock(self, sensitivity: dict[str, float], offset_se_s: float | None,
+                   offset_se_dof: float | None = None) -> Fit:
+        """This fit with the clock offset's uncertainty added to its intervals.
+
+        The offset's standard error moves each coefficient by ``|∂β/∂offset|·offset_se``,
+        independently of the residual noise that HAC measures; the two add in quadrature. The
+        t quantile takes the Welch–Satterthwaite degrees of freedom of that sum, from the
+        coefficient's ``n_eff − k`` and the offset's ``offset_se_dof`` (a map resting on a few
+        correlation windows has few; None counts as many). Without a known offset uncertainty
+        the intervals stay HAC's, and ``se_clock`` is None.
+        """
+        if offset_se_s is None:
+            return replace(self, clock_sensitivity=dict(sensitivity))
+        se_clock = {k: abs(sensitivity[k]) * offset_se_s for k in self.se}
+        k = len(self.se)
+        dof_clock = np.inf if offset_se_dof is None else float(offset_se_dof)
+        ci95 = {}
+        for name, p in self.coefficients.items():
+            hac, clock = self.se[name], se_clock[name]
+            dof_hac = max(self.n_eff[name] - k, 1.0)
+            total = hac**2 + clock**2
+            dof = total**2 / (hac**4 / dof_hac + clock**4 / dof_clock) if total > 0 else dof_hac
+            half = float(_t95(dof)) * float(np.sqrt(total))
+            ci95[name] = (float(p - half), float(p + half))
+        return replace(self, clock_sensitivity=dict(sensitivity), se_clock=se_clock, ci95=ci95)
+
+    def widening(self) -> dict[str, float]:
+        """How much wider each ``ci95`` is than HAC's alone would be (0 without the clock)."""
+        k = len(self.se)
+        return {name: (hi - lo) / 2 / (float(_t95(self.n_eff[name] - k)) * self.se[name]) - 1.0
+                for name, (lo, hi) in self.ci95.items()}
+
+    @property
+    def se_total(self) -> dict[str, float]:
+        """The standard error each interval rests on: HAC's and the clock's in quadrature."""
+        if self.se_clock is None:
+            return dict(self.se)
+        return {k: float(np.hypot(v, self.se_clock[k])) for k, v in self.se.items()}
 
     def to_dict(self) -> dict:
         return {
@@ -48,6 +91,9 @@ class Fit:
             "ci95": {k: list(v) for k, v in self.ci95.items()},
             "ci95_ols": {k: list(v) for k, v in self.ci95_ols.items()},
             "se_hac": self.se,
+            "se_clock": self.se_clock,
+            "se": self.se_total,
+            "clock_sensitivity_per_s": self.clock_sensitivity,
             "hac_maxlags": self.hac_maxlags,
             "residual_q025_q975": list(self.residual_quantiles),
         }
@@ -254,7 +300,7 @@ def fit_model_chunks(spec: ModelSpec, chunks: Chunks) -> Fit:
     bse = np.sqrt(np.diag(bread) * ssr / (n - k))
     # each coefficient's effective n: the sample count that would give OLS its HAC variance
     n_eff = np.clip(n * (bse / se_hac) ** 2, 1.0, float(n))
-    t = stats.t.isf(0.025, np.maximum(n_eff - k, 1.0))
+    t = _t95(n_eff - k)
     t_ols = stats.t.isf(0.025, n - k)
     return Fit(
         model=spec.name,
@@ -270,6 +316,38 @@ def fit_model_chunks(spec: ModelSpec, chunks: Chunks) -> Fit:
         hac_maxlags=lag,
         residual_quantiles=(quantile(residuals, 0.025), quantile(residuals, 0.975)),
     )
+
+
+def _t95(dof):
+    """The two-sided 95 % t quantile on ``dof`` degrees of freedom (at least one)."""
+    from scipy import stats
+
+    return stats.t.isf(0.025, np.maximum(np.asarray(dof, dtype=float), 1.0))
+
+
+def clock_sensitivity(spec: ModelSpec, chunks: Chunks, coefficients: dict[str, float],
+                      rates: dict[str, str]) -> dict[str, float]:
+    """How each least-squares coefficient moves per second the clock offset grows: ``∂β/∂offset``.
+
+    A larger offset puts the posture sample of ``t − δ`` at wheelset time ``t``, so the moved
+    regressors become ``X − δ·Ẋ`` to first order. Differentiating ``β = (XᵀX)⁻¹Xᵀy`` gives
+    ``∂β/∂δ = (XᵀX)⁻¹(XᵀẊβ − Ẋᵀr)`` with ``r = y − Xβ``. ``chunks()`` gives the samples as
+    for :func:`fit_model_chunks`; ``rates`` names, for each regressor on the posture clock,
+    the column of its time derivative (per s). The others (on the wheelset clock) do not move.
+    """
+    k = len(spec.names)
+    beta = np.array([coefficients[c] for c in spec.names])
+    gram, cross, grad = np.zeros((k, k)), np.zeros((k, k)), np.zeros(k)
+    for cols, y in chunks():
+        X = spec.design(cols)
+        Xd = np.zeros_like(X)
+        for i, r in enumerate(spec.regressors):
+            if r in rates:
+                Xd[:, i] = cols[rates[r]]
+        gram += X.T @ X
+        cross += X.T @ Xd
+        grad += Xd.T @ (y - X @ beta)
+    return dict(zip(spec.names, map(float, np.linalg.solve(gram, cross @ beta - grad)), strict=True))
 
 
 def _andrews(n: int, z_sum, z_sq, z_lag, z_first, z_last) -> int:

@@ -32,6 +32,12 @@ class ClockMap:
     drift_ppm: float
     quality: float
     physical_lag_s: float | None = None
+    #: Standard error of the mapped time at the middle of the measurements the map rests on
+    #: (the matched pulse edges, or the correlation windows): the shift the fit sees on
+    #: average. None when the method cannot measure it (start stamps, too few windows).
+    offset_se_s: float | None = None
+    #: Degrees of freedom of that standard error (what its t quantile needs: few windows, few)
+    offset_se_dof: int | None = None
     details: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -40,8 +46,8 @@ class ClockMap:
         return self.offset_s + (1.0 + self.drift_ppm * 1e-6) * np.asarray(t_posture_s, dtype=float)
 
     def to_dict(self) -> dict:
-        out = {"method": self.method, "offset_s": self.offset_s, "drift_ppm": self.drift_ppm,
-               "quality": self.quality}
+        out = {"method": self.method, "offset_s": self.offset_s, "offset_se_s": self.offset_se_s,
+               "offset_se_dof": self.offset_se_dof, "drift_ppm": self.drift_ppm, "quality": self.quality}
         if self.physical_lag_s is not None:
             out["physical_lag_s"] = self.physical_lag_s
         return out
@@ -158,10 +164,22 @@ def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: 
     # them (uniform within a sample: rms dt/√12); falls to 0 at residuals of a sample or more.
     floor = dt_ / np.sqrt(12.0)
     quality = matched * float(np.clip(1.0 - max(0.0, rms - floor) / (dt_ - floor), 0.0, 1.0))
-    return ClockMap("pulse", float(a), float((b - 1.0) * 1e6), quality,
+    return ClockMap("pulse", float(a), float((b - 1.0) * 1e6), quality, **_line_se(resid, floor=floor),
                     details={"edges_wheelset": int(ew.size), "edges_posture": int(ep.size),
                              "edges_matched": n_rise, "pairs_fitted": int(x.size), "residual_rms_s": rms},
                     warnings=warnings)
+
+
+def _line_se(resid: np.ndarray, *, fitted: int = 2, floor: float = 0.0) -> dict:
+    """Standard error of a fitted line (or, with ``fitted=1``, a mean) at the mean of its points: ``s/√n``.
+
+    ``s`` comes from the residuals with n − ``fitted`` degrees of freedom, and is at least
+    ``floor`` (so two points that a line fits exactly still carry what sampling puts on each).
+    Returns the :class:`ClockMap` fields ``offset_se_s`` and ``offset_se_dof``.
+    """
+    n = resid.size
+    s = float(np.sqrt(np.sum(resid**2) / (n - fitted))) if n > fitted else 0.0
+    return {"offset_se_s": max(s, floor) / float(np.sqrt(n)), "offset_se_dof": max(n - fitted, 1)}
 
 
 # --- cross-correlation -----------------------------------------------------------------
@@ -276,26 +294,16 @@ def sync_by_xcorr(t_w: np.ndarray, D: np.ndarray, t_p: np.ndarray, posture: dict
     X = np.column_stack(list(uniform.values()))
     offset, corr = explained_lag(w0, d_u, p0, X, fs=fs, center_s=offset, half_width_s=0.5)
     name = "+".join(uniform)
-    warnings, drift, quality = [], 0.0, corr
+    warnings, drift, quality, se = [], 0.0, corr, {}
     if ambiguous:
         warnings.append(f"cross-correlation is ambiguous (the motion is nearly periodic): peaks more than 1 s apart "
                         f"match equally well; the one nearest the expected {coarse_offset_s:.3f} s was taken "
                         f"({offset:.3f} s)")
-    n_win = int((t_p[-1] - t_p[0]) // window_s)
+    duration = t_p[-1] - t_p[0]
+    n_win = int(duration // window_s)
     details = {"signal": name, "correlation": corr, "windows": 0}
     if n_win >= min_windows:
-        centers, offs, cors = [], [], []
-        m = int(window_s * fs)
-        for i in range(n_win):
-            try:
-                o, c = explained_lag(w0, d_u, p0, X, fs=fs, center_s=offset, half_width_s=0.3,
-                                     span=(i * m, (i + 1) * m))
-            except SyncError:
-                continue
-            centers.append(p0 + (i + 0.5) * m / fs)
-            offs.append(o)
-            cors.append(c)
-        centers, offs, cors = map(np.asarray, (centers, offs, cors))
+        centers, offs, cors = _windows(w0, d_u, p0, X, fs=fs, center_s=offset, length_s=window_s, count=n_win)
         good = cors > 0.5
         details["windows"] = int(good.sum())
         if good.sum() >= min_windows:
@@ -303,6 +311,7 @@ def sync_by_xcorr(t_w: np.ndarray, D: np.ndarray, t_p: np.ndarray, posture: dict
             if abs(slope) * 1e6 <= max_drift_ppm:
                 drift, offset = slope * 1e6, intercept
                 quality = float(np.mean(cors[good]))
+                se = _line_se(offs[good] - (intercept + slope * centers[good]))
             else:
                 warnings.append(f"drift from windowed correlation ({slope * 1e6:.0f} ppm) exceeds ±{max_drift_ppm:g} ppm; "
                                 "using zero drift")
@@ -310,9 +319,33 @@ def sync_by_xcorr(t_w: np.ndarray, D: np.ndarray, t_p: np.ndarray, posture: dict
             warnings.append("too few windows correlate well to measure the drift; using zero drift")
     else:
         warnings.append(f"record shorter than {min_windows} windows of {window_s:g} s: drift not measured, set to 0")
+        # the drift needs long windows; the offset's uncertainty can still be read off shorter ones
+        centers, offs, cors = _windows(w0, d_u, p0, X, fs=fs, center_s=offset, length_s=duration / min_windows,
+                                       count=min_windows)
+        good = cors > 0.5
+    if not se and good.sum() >= 3:
+        # no drift line through the windows: their wander about their mean is the uncertainty
+        # (it includes what an unmeasured drift does along the record)
+        se = _line_se(offs[good] - offs[good].mean(), fitted=1)
     # t_w = offset + (1 + drift)·t_p: the windows measured offset at each centre, o(c) = a + d·c.
-    return ClockMap("xcorr", float(offset), float(drift), float(np.clip(quality, 0.0, 1.0)), details=details,
-                    warnings=warnings)
+    return ClockMap("xcorr", float(offset), float(drift), float(np.clip(quality, 0.0, 1.0)), **se,
+                    details=details, warnings=warnings)
+
+
+def _windows(w0: float, d_u: np.ndarray, p0: float, X: np.ndarray, *, fs: float, center_s: float, length_s: float,
+             count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres, offsets and correlations of :func:`explained_lag` on ``count`` windows of ``length_s``."""
+    centers, offs, cors = [], [], []
+    m = int(length_s * fs)
+    for i in range(count):
+        try:
+            o, c = explained_lag(w0, d_u, p0, X, fs=fs, center_s=center_s, half_width_s=0.3, span=(i * m, (i + 1) * m))
+        except SyncError:
+            continue
+        centers.append(p0 + (i + 0.5) * m / fs)
+        offs.append(o)
+        cors.append(c)
+    return np.asarray(centers), np.asarray(offs), np.asarray(cors)
 
 
 def explained_lag(ref_t0: float, ref: np.ndarray, sig_t0: float, X: np.ndarray, *, fs: float, center_s: float,

@@ -34,6 +34,11 @@ class Sync(_Doc):
     method: Literal["pulse", "xcorr", "start"] = Field(
         description="what fixed the clocks: a shared pulse, cross-correlation of D with posture, or the start stamps")
     offset_s: Number = Field(description="s; t_wheelset = offset_s + (1 + drift_ppm·1e-6)·t_posture")
+    offset_se_s: Number = Field(None, description="s; standard error of that map at the middle of what it rests on "
+                                                  "(the matched pulse edges, or the correlation windows); null with "
+                                                  "the start stamps alone, or too few windows to measure it")
+    offset_se_dof: int | None = Field(None, description="degrees of freedom of offset_se_s (matched edges or "
+                                                        "windows, less what their line or mean used)")
     drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")
     quality: Number = Field(description="1: pulse edges fitted exactly or a perfect correlation; 0: no confidence")
     physical_lag_s: Number = Field(None, description="s; with a pulse only: lag of D behind roll (negative: D leads)")
@@ -83,11 +88,20 @@ class Fit(_Doc):
     n_eff: dict[str, Number] = Field(description="each coefficient's effective sample size n·(se_OLS/se_HAC)²: "
                                                  "the independent samples its HAC variance is worth")
     n_eff_residual: Number = Field(description="effective number of independent samples of the residual")
-    ci95: dict[str, Interval] = Field(description="95 % intervals from HAC (Newey–West) standard errors and t "
-                                                  "quantiles on each coefficient's n_eff; the ones to quote")
+    ci95: dict[str, Interval] = Field(description="95 % intervals from the HAC (Newey–West) standard errors, "
+                                                  "widened by the clock offset's uncertainty (se), with t quantiles "
+                                                  "on each coefficient's n_eff; the ones to quote")
     ci95_ols: dict[str, Interval] = Field(description="95 % intervals that assume independent residuals (too narrow "
                                                       "for autocorrelated series; for comparison)")
     se_hac: dict[str, Number] = Field(description="HAC standard error of each coefficient, in its unit")
+    se_clock: dict[str, Number] | None = Field(None, description="the standard error the clock offset's own "
+                                               "uncertainty gives each coefficient: |clock_sensitivity_per_s|·"
+                                               "sync.offset_se_s; null when that is not known")
+    se: dict[str, Number] = Field(None, description="the standard error each ci95 rests on: se_hac and se_clock in "
+                                                    "quadrature; the one the campaign pools")
+    clock_sensitivity_per_s: dict[str, Number] | None = Field(None, description="how far each coefficient moves "
+                                                              "per second the clock offset grows (posture moved "
+                                                              "later against D), in its unit per s")
     hac_maxlags: int = Field(description="lags of the HAC estimate (Andrews 1991 automatic bandwidth)")
     residual_q025_q975: Interval = Field(description="1; 2.5 % and 97.5 % quantiles of the residual D − D_i")
 

@@ -87,15 +87,21 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
         s, qs = r["sync"], quality["sync"]
         spikes = sum((qs.get("spikes_removed") or {}).values())
         blocks.append(Table([cells(s["method"], *numeric(
-            num(s["offset_s"], 7), num(s["drift_ppm"], 4), num(s["quality"], 3), num(s.get("physical_lag_s"), 3),
-            str(spikes), f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],
-            ["sync method", "offset (s)", "drift (ppm)", "quality", "physical lag of D (s)", "spikes removed",
-             "invalid grid samples"]))
+            num(s["offset_s"], 7), _ms(s.get("offset_se_s")), num(s["drift_ppm"], 4), num(s["quality"], 3),
+            num(s.get("physical_lag_s"), 3), str(spikes),
+            f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],
+            ["sync method", "offset (s)", "its standard error", "drift (ppm)", "quality", "physical lag of D (s)",
+             "spikes removed", "invalid grid samples"]))
         blocks.append(Paragraph("t_wheelset = offset + (1 + drift·10⁻⁶)·t_posture. A negative physical lag means "
                                 "D leads the posture.", note=True))
     blocks.append(figure_or_note(figs["alignment"], "D and roll, each low-passed at 2 Hz and normalised, around the "
                                  "largest |D|: on their own clocks, then after sync."))
     return Section("quality", "Data quality", blocks)
+
+
+def _ms(seconds) -> str:
+    """A time in milliseconds for a table, or an en dash."""
+    return "–" if seconds is None else f"{num(seconds * 1e3, 3)} ms"
 
 
 def _spectra_section(r: dict, figs: dict) -> Section:
@@ -140,11 +146,17 @@ def _fit_section(r: dict, models: list[str], figs: dict) -> Section:
             f = r["fits"][m]
             for k in f["ci95"]:
                 coef_rows.append(cells(m, k, *numeric(
-                    num(f[k], 5), interval(f["ci95"][k]), num(f["n_eff"][k], 4), interval(f["ci95_ols"][k]))))
+                    num(f[k], 5), interval(f["ci95"][k]), num(f["se_hac"][k], 3),
+                    num((f.get("se_clock") or {}).get(k), 3), num(f["n_eff"][k], 4), interval(f["ci95_ols"][k]))))
             model_rows.append(cells(m, *numeric(
                 num(f["r2"], 5), num(f["rmse"], 3), str(f["n"]), num(f["n_eff_residual"], 4), str(f["hac_maxlags"]))))
-        blocks.append(Table(coef_rows, ["model", "coefficient", "estimate", "95 % interval (HAC, t)", "effective n",
-                                        "95 % interval (OLS)"]))
+        blocks.append(Table(coef_rows, ["model", "coefficient", "estimate", "95 % interval", "s.e. (HAC)",
+                                        "s.e. (clock)", "effective n", "95 % interval (OLS)"]))
+        blocks.append(Paragraph("The 95 % interval combines the HAC standard error (the residual noise, with its "
+                                "autocorrelation) and the clock's (how far the coefficient moves within the clock "
+                                "offset's standard error) in quadrature, with a t quantile on the effective n. A "
+                                "dash for the clock: its uncertainty was not measured, and the interval leaves it "
+                                "out. The OLS interval assumes independent residuals, for comparison.", note=True))
         blocks.append(Table(model_rows, ["model", "R²", "RMSE", "n", "effective n of the residual", "HAC lag"]))
     else:
         blocks.append(Paragraph("No model was fitted.", note=True))

@@ -31,8 +31,8 @@ def _row(results: dict) -> dict:
         "error": results["errors"][0]["message"] if results["errors"] else None,
         "sync": results.get("sync"),
         "dominant_hz": {k: (v or {}).get("dominant_hz") for k, v in (results.get("spectra") or {}).items()},
-        "fits": {name: {k: v for k, v in fit.items() if k in (*MODELS[name].names, "ci95", "se_hac", "r2", "rmse",
-                                                              "n", "n_eff", "n_eff_residual")}
+        "fits": {name: {k: v for k, v in fit.items() if k in (*MODELS[name].names, "ci95", "se", "se_hac", "se_clock",
+                                                              "r2", "rmse", "n", "n_eff", "n_eff_residual")}
                  for name, fit in fits.items()},
         "D_max": (results.get("safety") or {}).get("D_max"),
         "exceedances": len((results.get("safety") or {}).get("exceedances", [])),
@@ -70,7 +70,9 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
         pooled[name] = {"runs": [r["run_id"] for r in runs]}
         for coef in spec.names:
             est = np.array([r["fits"][name][coef] for r in runs])
-            se = np.array([r["fits"][name]["se_hac"][coef] for r in runs])
+            # each run's own standard error: HAC's and its clock's (one run's clock error is
+            # independent of another's, so it belongs with the run's variance)
+            se = np.array([r["fits"][name]["se"][coef] for r in runs])
             pooled[name][coef] = pool(est, se)
     agree = {name: (None if len(p["runs"]) < 2 else
                     all(c["agree"] for k, c in p.items() if k not in ("runs", "j")))

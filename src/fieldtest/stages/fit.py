@@ -8,7 +8,7 @@ from fieldtest.core.analytic import closed_form
 from fieldtest.core.blocks import block_rows, carry_blocks, spans
 from fieldtest.core.models import MODELS
 from fieldtest.core.peaks import PEAK_OVERLAP, PeakFinder, cerr
-from fieldtest.core.regression import fit_model_chunks
+from fieldtest.core.regression import clock_sensitivity, fit_model_chunks
 from fieldtest.core.safety import ExceedanceFinder
 from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.errors import SignalError, StageError
@@ -20,7 +20,7 @@ from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED, CLOCK
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
-NAME, VERSION = "fit", 3
+NAME, VERSION = "fit", 4
 PREDICTED = "predicted.parquet"
 
 #: Why fieldtest decimates before fitting, stated where the number is made.
@@ -31,10 +31,22 @@ DECIMATION_NOTE = (
 )
 
 
-def fit_all(chunks, columns) -> tuple[dict, list[str]]:
+#: The regressors measured on the posture clock: those the clock map moves.
+MOVED = MODELS["D3"].regressors
+
+
+def rate(column: str) -> str:
+    """The name :func:`decimated` gives the time derivative of a posture column."""
+    return f"d/dt {column}"
+
+
+def fit_all(chunks, columns, *, clock: dict | None = None) -> tuple[dict, list[str]]:
     """Fit every model whose regressors are among ``columns``; returns fits by name and warnings.
 
-    ``chunks()`` gives the decimated valid rows in consecutive chunks, once per pass.
+    ``chunks()`` gives the decimated valid rows in consecutive chunks, once per pass. With
+    ``clock`` (the sync stage's clock map), they carry the posture's rates
+    (:func:`decimated`): each fit also gets its sensitivity to the clock offset, and the
+    map's standard error joins its intervals (:meth:`~fieldtest.core.regression.Fit.with_clock`).
     """
     fits, warnings = {}, []
     for name, spec in MODELS.items():
@@ -43,27 +55,35 @@ def fit_all(chunks, columns) -> tuple[dict, list[str]]:
             warnings.append(f"{name} skipped: no {', '.join(missing)} in this run")
             continue
 
-        def rows(spec=spec):
+        def rows(spec=spec, also=()):
             for c in chunks():
                 ok = np.isfinite(c["D"])
-                for r in spec.regressors:
+                for r in (*spec.regressors, *also):
                     ok &= np.isfinite(c[r])
-                yield {r: c[r][ok] for r in spec.regressors}, c["D"][ok]
+                yield {r: c[r][ok] for r in (*spec.regressors, *also)}, c["D"][ok]
 
         try:
             fits[name] = fit_model_chunks(spec, rows)
         except SignalError as exc:
             warnings.append(f"{name} not fitted: {exc.message}")
+            continue
+        if clock is not None:
+            rates = {r: rate(r) for r in MOVED}
+            sensitivity = clock_sensitivity(spec, lambda spec=spec: rows(spec, tuple(rates.values())),
+                                            fits[name].coefficients, rates)
+            fits[name] = fits[name].with_clock(sensitivity, clock.get("offset_se_s"), clock.get("offset_se_dof"))
     return fits, warnings
 
 
-def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: float | None = None):
+def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: float | None = None,
+              rates: bool = False):
     """The valid rows at every ``step``-th row of the filtered table, block by block, for :func:`fit_all`.
 
     With ``lag_s``, roll and lateral are moved by that lag (each block reads beyond itself what
-    the move needs).
+    the move needs). With ``rates``, the rows also carry the time derivative of roll and
+    lateral (:func:`rate`), taken at the full rate.
     """
-    overlap = int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else 0
+    overlap = int(np.ceil(abs(lag_s) * fs)) + 2 if lag_s is not None else int(rates)
     wanted = [c for c in FITTED if c in reader.columns]
     # the decimated rows are read once and kept when they are no more than a block: each fit
     # passes over them five times
@@ -85,8 +105,9 @@ def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: f
             take = cols["valid"][own].astype(bool) & ((np.arange(a, b) % step) == 0)
             out = {c: cols[c][own][take] for c in wanted}
             if lag_s is not None:
-                out = {"D": out["D"], **{r: _shift(cols[TIME_COLUMN], cols[r], own, lag_s)[take]
-                                         for r in MODELS["D3"].regressors}}
+                out = {"D": out["D"], **{r: _shift(cols[TIME_COLUMN], cols[r], own, lag_s)[take] for r in MOVED}}
+            if rates:
+                out |= {rate(r): np.gradient(cols[r], cols[TIME_COLUMN])[own][take] for r in MOVED if r in cols}
             yield out
 
     return chunks
@@ -107,6 +128,20 @@ def sync_effect(shifted, reference) -> dict | None:
     return {"C_per_deg_xcorr": new["C_per_deg"], "E_per_m_xcorr": new["E_per_m"],
             "r2": reference.r2, "r2_xcorr": fits["D3"].r2,
             "C_change": new["C_per_deg"] / ref["C_per_deg"] - 1.0, "E_change": new["E_per_m"] / ref["E_per_m"] - 1.0}
+
+
+def clock_note(fit, sync: dict) -> tuple[str, bool]:
+    """What the clock offset's uncertainty does to D3's C and E, and whether it is in the intervals."""
+    moved = {k: 0.01 * fit.clock_sensitivity[k] / fit.coefficients[k] for k in ("C_per_deg", "E_per_m")}
+    per_10ms = f"each 10 ms the clock is off moves C by {moved['C_per_deg']:+.1%} and E by {moved['E_per_m']:+.1%}"
+    se = sync.get("offset_se_s")
+    if fit.se_clock is None or se is None:
+        why = ("the start stamps alone" if sync.get("method") == "start"
+               else "fewer than three correlation windows along the record line up with D")
+        return f"the clock offset's uncertainty is not measured ({why}): the intervals leave it out; {per_10ms}", False
+    wider = fit.widening()
+    return (f"the clock offset's standard error ({se * 1e3:.3g} ms) is in the intervals: it widens C's by "
+            f"{wider['C_per_deg']:.1%} and E's by {wider['E_per_m']:.1%}; {per_10ms}"), True
 
 
 def _shift(t: np.ndarray, x: np.ndarray, rows: slice, lag_s: float) -> np.ndarray:
@@ -193,10 +228,12 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         if peak_rows is not None:
             break
         keep *= 8  # so many maxima near the largest ones that the separation rule needs more of them
-    fits, warnings = fit_all(decimated(reader, block=block, step=step, fs=fs), reader.columns)
+    fits, warnings = fit_all(decimated(reader, block=block, step=step, fs=fs, rates=True), reader.columns, clock=sync)
     out.warnings.extend(warnings)
     if "D3" not in fits:
         raise StageError("D3 could not be fitted: " + "; ".join(warnings))
+    text, known = clock_note(fits["D3"], sync)
+    (out.notes if known else out.warnings).append(text)
     if lag is not None:
         effect = sync_effect(decimated(reader, block=block, step=step, fs=fs, lag_s=lag), fits["D3"])
         if effect is not None:

@@ -29,7 +29,7 @@ from fieldtest.stages.blocked import Resampler, Source, despike, lowpassed_block
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
-NAME, VERSION = "sync", 4
+NAME, VERSION = "sync", 5
 ALIGNED = "aligned.parquet"
 #: The clock map, with the physical lag measured on the aligned table (fit reads it).
 CLOCK = "clock.json"
