@@ -408,11 +408,52 @@ def test_a_clock_whose_uncertainty_is_unknown_is_said_with_what_10_ms_would_do()
     roll, lat, t, D = _moved_posture()
     fit = fit_model(MODELS["D3"], {"roll_deg": roll(t), "lateral_m": lat(t)}, D)
     sens = {"C_per_deg": -0.13, "E_per_m": 36.0, "j": 0.0}
-    text, known = clock_note(fit.with_clock(sens, None), {"method": "start", "offset_s": 1.0, "offset_se_s": None})
-    assert not known
+    text, warn = clock_note(fit.with_clock(sens, None), {"method": "start", "offset_s": 1.0, "offset_se_s": None})
+    assert warn
     assert text.startswith("the clock offset's uncertainty is not measured (the start stamps alone): the intervals "
                            "leave it out")
     e = fit.coefficients["E_per_m"]
     assert f"E by {0.01 * 36.0 / e:+.1%}" in text
-    text, known = clock_note(fit.with_clock(sens, 1e-3), {"method": "pulse", "offset_se_s": 1e-3})
-    assert known and "standard error (1 ms) is in the intervals" in text
+    text, warn = clock_note(fit.with_clock(sens, 1e-5), {"method": "pulse", "offset_se_s": 1e-5})
+    assert not warn and "standard error (0.01 ms) is in the intervals" in text
+    # a clock that more than doubles E's interval is a warning, and says what fixes it
+    text, warn = clock_note(fit.with_clock(sens, 1e-3), {"method": "xcorr", "offset_se_s": 1e-3})
+    assert warn and "standard error (1 ms) is in the intervals" in text and "a shared sync pulse" in text
+
+
+def test_on_nearly_periodic_motion_the_clock_widens_the_intervals_and_warns():
+    """A pure sway: cross-correlation cannot pin the offset within the period, and C and E land
+    far off while HAC alone claims them to a fraction of a per cent. The windows' disagreement
+    widens the intervals many times over and the clock note becomes a warning. (A first-order
+    propagation cannot stretch to an error of a good part of the period: the interval is
+    wide, not right; the ambiguity warning says why.)"""
+    from fieldtest.core.dsp import lowpass
+    from fieldtest.core.regression import clock_sensitivity
+    from fieldtest.core.sync import sync_by_xcorr
+    from fieldtest.stages.fit import clock_note
+
+    fs, rng = 260.0, np.random.default_rng(1)
+    t = np.arange(int(300 * fs)) / fs
+
+    def sway(t, phase):
+        return np.sin(2 * np.pi * 0.6 * t + phase) * (1 + 0.1 * np.sin(2 * np.pi * 0.01 * t))
+
+    D = 0.13 * sway(t, 0.0) + 1.8 * 0.01 * sway(t, 1.2) + 0.05 + 0.005 * rng.standard_normal(t.size)
+    t_p = np.arange(int(295 * fs)) / fs
+    logged = {"roll_deg": sway(2.6 + t_p, 0.0), "lateral_m": 0.01 * sway(2.6 + t_p, 1.2)}
+    clock = sync_by_xcorr(t, D, t_p, logged, coarse_offset_s=2.9, search_s=10.0, sfreq_hz=fs)
+    assert any("ambiguous" in w for w in clock.warnings)
+    back = clock.offset_s + (1 + clock.drift_ppm * 1e-6) * t_p  # each posture sample on the wheelset clock
+    ok = (t >= back[0]) & (t <= back[-1])
+    f = {k: lowpass(np.interp(t[ok], back, v), sfreq_hz=fs, cutoff_hz=2.0)[::10] for k, v in logged.items()}
+    rates = {f"d {k}": np.gradient(v, 10 / fs) for k, v in f.items()}
+    y = lowpass(D[ok], sfreq_hz=fs, cutoff_hz=2.0)[::10]
+    fit = fit_model(MODELS["D3"], f, y)
+    sens = clock_sensitivity(MODELS["D3"], lambda: iter([({**f, **rates}, y)]), fit.coefficients,
+                             {k: f"d {k}" for k in f})
+    wide = fit.with_clock(sens, clock.offset_se_s, clock.offset_se_dof)
+    lo, hi = fit.ci95["E_per_m"]
+    assert not lo <= 1.8 <= hi  # HAC alone: confidently wrong
+    assert wide.widening()["E_per_m"] > 10.0
+    text, warn = clock_note(wide, clock.to_dict())
+    assert warn and "decides these coefficients more than the data do" in text

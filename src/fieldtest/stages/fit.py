@@ -130,18 +130,30 @@ def sync_effect(shifted, reference) -> dict | None:
             "C_change": new["C_per_deg"] / ref["C_per_deg"] - 1.0, "E_change": new["E_per_m"] / ref["E_per_m"] - 1.0}
 
 
+#: A clock that widens C's or E's interval this much (doubles it) decides them more than the data do.
+CLOCK_DOMINATES = 1.0
+
+
 def clock_note(fit, sync: dict) -> tuple[str, bool]:
-    """What the clock offset's uncertainty does to D3's C and E, and whether it is in the intervals."""
+    """What the clock offset's uncertainty does to D3's C and E, and whether that is a warning.
+
+    It is one when the uncertainty is not measured (the intervals leave it out), or when it
+    at least doubles C's or E's interval; otherwise it is a note.
+    """
     moved = {k: 0.01 * fit.clock_sensitivity[k] / fit.coefficients[k] for k in ("C_per_deg", "E_per_m")}
     per_10ms = f"each 10 ms the clock is off moves C by {moved['C_per_deg']:+.1%} and E by {moved['E_per_m']:+.1%}"
     se = sync.get("offset_se_s")
     if fit.se_clock is None or se is None:
         why = ("the start stamps alone" if sync.get("method") == "start"
                else "fewer than three correlation windows along the record line up with D")
-        return f"the clock offset's uncertainty is not measured ({why}): the intervals leave it out; {per_10ms}", False
+        return f"the clock offset's uncertainty is not measured ({why}): the intervals leave it out; {per_10ms}", True
     wider = fit.widening()
-    return (f"the clock offset's standard error ({se * 1e3:.3g} ms) is in the intervals: it widens C's by "
-            f"{wider['C_per_deg']:.1%} and E's by {wider['E_per_m']:.1%}; {per_10ms}"), True
+    text = (f"the clock offset's standard error ({se * 1e3:.3g} ms) is in the intervals: it widens C's by "
+            f"{wider['C_per_deg']:.1%} and E's by {wider['E_per_m']:.1%}; {per_10ms}")
+    if max(wider["C_per_deg"], wider["E_per_m"]) < CLOCK_DOMINATES:
+        return text, False
+    return text + ("; the clock decides these coefficients more than the data do (a shared sync pulse on the "
+                   "calibration runs fixes it to a fraction of a millisecond)"), True
 
 
 def _shift(t: np.ndarray, x: np.ndarray, rows: slice, lag_s: float) -> np.ndarray:
@@ -232,8 +244,8 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
     out.warnings.extend(warnings)
     if "D3" not in fits:
         raise StageError("D3 could not be fitted: " + "; ".join(warnings))
-    text, known = clock_note(fits["D3"], sync)
-    (out.notes if known else out.warnings).append(text)
+    text, warn = clock_note(fits["D3"], sync)
+    (out.warnings if warn else out.notes).append(text)
     if lag is not None:
         effect = sync_effect(decimated(reader, block=block, step=step, fs=fs, lag_s=lag), fits["D3"])
         if effect is not None:
