@@ -172,7 +172,7 @@ def clock_coverage(rng, trials: int) -> list[tuple[str, int, int]]:
     from fieldtest.core.dsp import lowpass
     from fieldtest.core.models import MODELS
     from fieldtest.core.regression import clock_sensitivity, fit_model
-    from fieldtest.core.sync import sync_by_xcorr
+    from fieldtest.core.xcorr import sync_by_xcorr
 
     spec, n, step = MODELS["D3"], int(DURATION_S * FS), int(FS / FIT_FS)
     t_w = np.arange(n) / FS

@@ -20,8 +20,8 @@ from fieldtest.core.envelope import Envelope, minmax_envelope
 from fieldtest.core.peaks import PeakFinder, largest_peaks
 from fieldtest.core.quality import channel_problems, channel_problems_blocks
 from fieldtest.core.safety import ExceedanceFinder, exceedances
-from fieldtest.core.sync import _xcorr_lag
 from fieldtest.core.timebase import check_time, check_time_blocks
+from fieldtest.core.xcorr import _xcorr_lag
 from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.io.tables import read_table
 from fieldtest.stages.blocked import lowpassed_blocks

@@ -429,7 +429,7 @@ def test_on_nearly_periodic_motion_the_clock_widens_the_intervals_and_warns():
     wide, not right; the ambiguity warning says why.)"""
     from fieldtest.core.dsp import lowpass
     from fieldtest.core.regression import clock_sensitivity
-    from fieldtest.core.sync import sync_by_xcorr
+    from fieldtest.core.xcorr import sync_by_xcorr
     from fieldtest.stages.fit import clock_note
 
     fs, rng = 260.0, np.random.default_rng(1)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from fieldtest.core import indices
-from fieldtest.core.sync import rising_edges, sync_by_pulse, sync_by_start, sync_by_xcorr
+from fieldtest.core.sync import rising_edges, sync_by_pulse, sync_by_start
+from fieldtest.core.xcorr import sync_by_xcorr
 from fieldtest.errors import SyncError
 
 FS = 260.0

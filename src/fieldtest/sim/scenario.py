@@ -18,8 +18,8 @@ from fieldtest.core.dsp import amplitude_spectrum, dominant_frequency, lowpass
 from fieldtest.core.models import MODELS, least_squares
 from fieldtest.core.peaks import cerr, largest_peaks
 from fieldtest.core.spectral_peak import segment_length_s, spectral_peak
-from fieldtest.core.sync import explained_lag, physical_lag
 from fieldtest.core.vehicle import Vehicle
+from fieldtest.core.xcorr import explained_lag, physical_lag
 from fieldtest.sim.dynamics import HalfVehicle, overturning
 from fieldtest.sim.wind import Gusts, aero_loads, case, field_wind, turbulence
 

@@ -11,15 +11,8 @@ from fieldtest.core import indices
 from fieldtest.core.blocks import block_rows, median, spans
 from fieldtest.core.clean import grid_span
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.core.sync import (
-    ClockMap,
-    lag_from,
-    lag_products,
-    rising_edges,
-    sync_by_pulse,
-    sync_by_start,
-    sync_by_xcorr,
-)
+from fieldtest.core.sync import ClockMap, rising_edges, sync_by_pulse, sync_by_start
+from fieldtest.core.xcorr import lag_from, lag_products, sync_by_xcorr
 from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.io.store import write_json
