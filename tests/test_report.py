@@ -272,3 +272,30 @@ def test_failed_run_still_gets_a_report_with_its_error(tmp_path):
     assert not process_run(run, tmp_path / "out").ok
     html = (tmp_path / "out" / "BAD" / "report.html").read_text()
     assert "status-failed" in html and "file is empty" in html
+
+
+def test_the_fit_table_gives_both_standard_errors_and_the_sync_table_the_offsets(run_report):
+    _, results, html = run_report
+    fit = html[html.index('id="fit"'):html.index('id="peaks"')]
+    for header in ("95 % interval", "s.e. (HAC)", "s.e. (clock)"):
+        assert f"<th>{header}</th>" in fit, header
+    d3 = results["fits"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        row = re.search(rf"<tr><td>D3</td><td>{key}</td>(.*?)</tr>", fit, re.S).group(1)
+        cells = [unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)]
+        assert cells[2:4] == [_num(d3["se_hac"][key], 3), _num(d3["se_clock"][key], 3)], key
+    quality = html[html.index('id="quality"'):html.index('id="histories"')]
+    assert f"{_num(results['sync']['offset_se_s'] * 1e3, 3)} ms" in unescape(quality)
+
+
+def test_the_analytic_section_says_how_far_d3_is_from_the_vehicle_and_whether_its_interval_holds_it(run_report):
+    _, results, html = run_report
+    section = unescape(html[html.index('id="analytic"'):html.index('id="safety"')])
+    a, d3 = results["analytic"], results["fits"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        row = re.search(rf"<tr><td>{key}</td>(.*?)</tr>", section, re.S).group(1)
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)
+        lo, hi = d3["ci95"][key]
+        assert cells[-2:] == [f"{d3[key] / a[key] - 1:+.1%}", "yes" if lo <= a[key] <= hi else "no"], key
+    row = re.search(r"<tr><td>H_per_ms2</td>(.*?)</tr>", section, re.S).group(1)
+    assert re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)[-2:] == ["–", "–"]  # another sign convention

@@ -186,13 +186,25 @@ def _analytic_section(r: dict, models: list[str]) -> Section:
     if not a:
         return Section("analytic", "Analytic and fitted coefficients",
                        [Paragraph("The vehicle could not be resolved: no analytic coefficients.", note=True)])
-    rows = [cells(k, Cell(num(a[k], 4), "num"),
-                  *[Cell(num(r["fits"][m][k], 4) if k in r["fits"][m] else "–", "num") for m in models])
-            for k in ("C_per_deg", "E_per_m", "H_per_ms2", "I_per_ms2")]
+    d3 = (r.get("fits") or {}).get("D3")
+    rows = []
+    for k in ("C_per_deg", "E_per_m", "H_per_ms2", "I_per_ms2"):
+        fitted = [Cell(num(r["fits"][m][k], 4) if k in r["fits"][m] else "–", "num") for m in models]
+        rows.append(cells(k, Cell(num(a[k], 4), "num"), *fitted, *_against_d3(a[k], d3, k)))
     return Section("analytic", "Analytic and fitted coefficients", [
-        Table(rows, ["coefficient", "analytic (vehicle file)", *[f"fitted {m}" for m in models]]),
+        Table(rows, ["coefficient", "analytic (vehicle file)", *[f"fitted {m}" for m in models],
+                     "D3 against analytic", "analytic inside D3's 95 % interval"]),
         Paragraph("Analytic H and I follow the paper's Eq. (18) sign convention; fitted values come out with the "
-                  f"opposite sign (docs/model.md). P_st = {num(a.get('P_st_N'), 5)} N.", note=True)])
+                  f"opposite sign (docs/model.md). P_st = {num(a.get('P_st_N'), 5)} N. The interval is the fit's "
+                  "(noise and clock); it does not hold the vehicle file's own uncertainty.", note=True)])
+
+
+def _against_d3(analytic, d3: dict | None, key: str) -> list[Cell]:
+    """D3's relative difference from an analytic C or E, and whether the analytic value is inside D3's interval."""
+    if not d3 or key not in d3 or key not in ("C_per_deg", "E_per_m") or not analytic:
+        return [Cell("–", "num"), Cell("–")]
+    lo, hi = d3["ci95"][key]
+    return [Cell(f"{d3[key] / analytic - 1.0:+.1%}", "num"), Cell("yes" if lo <= analytic <= hi else "no")]
 
 
 def _safety_section(r: dict, limits: dict) -> Section:
