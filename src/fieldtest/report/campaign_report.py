@@ -30,7 +30,8 @@ def _runs_section(doc: dict, out: Path) -> Section:
 
 def _pooled_section(doc: dict, coef: dict | None, figure) -> Section:
     p = (doc.get("pooled") or {}).get("D3")
-    caption = "Each run's C and E with its 95 % HAC interval; band: the pooled value and its run-level interval."
+    caption = ("Each run's C and E with its 95 % interval (noise and clock); band: the pooled value and its "
+               "run-level interval.")
     if not p:
         return Section("pooled", "Pooled coefficients",
                        [Paragraph("No run was fitted.", note=True), figure_or_note(figure, caption)])
