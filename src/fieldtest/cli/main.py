@@ -220,7 +220,7 @@ _stage_command("ingest", "Read raw sources, check their time bases, convert unit
 _stage_command("sync", "Align the posture clock to the wheelset clock, despike, resample to one grid, compute indices.")
 _stage_command("filter", "Zero-phase low-pass: 2 Hz for D, indices and posture, 1 Hz for accelerations.")
 _stage_command("spectrum", "Amplitude spectra, Welch PSDs and dominant frequencies.")
-_stage_command("fit", "Fit D3, D2 and D1 with HAC intervals; peaks, CerrD, exceedances, analytic coefficients.")
+_stage_command("fit", "Fit D3, D2 and D1 with intervals (HAC and the clock); peaks, CerrD, exceedances, analytic coefficients.")
 
 
 @cli.command(context_settings=CONTEXT_SETTINGS)

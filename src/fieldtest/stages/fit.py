@@ -1,4 +1,4 @@
-"""Fit: D3, D2 and D1 with HAC intervals, peaks and CerrD, safety events, analytic coefficients."""
+"""Fit: D3, D2 and D1 with HAC and clock intervals, peaks and CerrD, safety events, analytic coefficients."""
 
 from __future__ import annotations
 
@@ -301,5 +301,6 @@ STAGE = Stage(
     reads=(f"filter/{FILTERED}", f"sync/{ALIGNED}", f"sync/{CLOCK}"),
     writes=(f"{NAME}/{PREDICTED}",),
     func=run,
-    description="OLS fits of D3/D2/D1 with HAC intervals, peaks and CerrD, exceedances, analytic coefficients",
+    description="OLS fits of D3/D2/D1 with HAC and clock intervals, peaks and CerrD, exceedances, analytic "
+                "coefficients",
 )
