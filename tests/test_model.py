@@ -408,10 +408,10 @@ def test_a_clock_whose_uncertainty_is_unknown_is_said_with_what_10_ms_would_do()
     roll, lat, t, D = _moved_posture()
     fit = fit_model(MODELS["D3"], {"roll_deg": roll(t), "lateral_m": lat(t)}, D)
     sens = {"C_per_deg": -0.13, "E_per_m": 36.0, "j": 0.0}
-    text, warn = clock_note(fit.with_clock(sens, None), {"method": "start", "offset_s": 1.0, "offset_se_s": None})
+    text, warn = clock_note(fit.with_clock(sens, None), {"method": "xcorr", "offset_s": 1.0, "offset_se_s": None})
     assert warn
-    assert text.startswith("the clock offset's uncertainty is not measured (the start stamps alone): the intervals "
-                           "leave it out")
+    assert text.startswith("the clock offset's uncertainty is not measured (fewer than three correlation windows "
+                           "along the record line up with D): the intervals leave it out")
     e = fit.coefficients["E_per_m"]
     assert f"E by {0.01 * 36.0 / e:+.1%}" in text
     text, warn = clock_note(fit.with_clock(sens, 1e-5), {"method": "pulse", "offset_se_s": 1e-5})
@@ -419,6 +419,8 @@ def test_a_clock_whose_uncertainty_is_unknown_is_said_with_what_10_ms_would_do()
     # a clock that more than doubles E's interval is a warning, and says what fixes it
     text, warn = clock_note(fit.with_clock(sens, 1e-3), {"method": "xcorr", "offset_se_s": 1e-3})
     assert warn and "standard error (1 ms) is in the intervals" in text and "a shared sync pulse" in text
+    text, _ = clock_note(fit.with_clock(sens, 1.0), {"method": "start", "offset_se_s": 1.0})
+    assert "standard error (1 s) is in the intervals" in text
 
 
 def test_on_nearly_periodic_motion_the_clock_widens_the_intervals_and_warns():

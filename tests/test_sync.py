@@ -175,10 +175,60 @@ def test_the_offsets_standard_error_matches_its_error_for_pulse_and_xcorr(durati
         assert 0.25 < np.std(values) < 2.0, (method, values)  # neither blind nor hugely pessimistic
 
 
-def test_start_stamps_leave_the_offsets_uncertainty_unknown_and_xcorr_measures_even_ten_seconds():
-    assert sync_by_start(1.5).offset_se_s is None
-    assert sync_by_start(1.5).to_dict()["offset_se_s"] is None
+def test_start_stamps_carry_their_stated_accuracy_and_xcorr_measures_even_ten_seconds():
+    assert sync_by_start(1.5).offset_se_s == 1.0  # clocks set by hand: good to a second or two
+    clock = sync_by_start(1.5, se_s=2e-6)  # both systems on PTP time
+    assert clock.to_dict()["offset_se_s"] == 2e-6 and clock.offset_se_dof is None
+    assert "taken as good to 2e-06 s (sync.start_se_s" in clock.warnings[0]
     pair = Pair(offset_s=2.0, drift_ppm=0.0, duration_s=14.0, seed=2)  # 10 s of posture: four windows of 2.5 s
     clock = sync_by_xcorr(pair.t_w, pair.D, pair.t_p, pair.posture, coarse_offset_s=2.5, search_s=3.0,
                           sfreq_hz=FS, window_s=30.0)
     assert abs(clock.offset_s - 2.0) < 4 * clock.offset_se_s < 0.01
+
+
+def _run_with(raw, out, *overrides):
+    from click.testing import CliRunner
+
+    from fieldtest.cli.main import cli
+
+    args = ["run", str(raw), "--out", str(out), "--set", "report.pdf=false"]
+    for item in overrides:
+        args += ["--set", item]
+    return CliRunner().invoke(cli, args)
+
+
+def test_sync_method_start_for_clocks_on_common_time_and_a_method_that_cannot_run_says_so(tmp_path):
+    """Two systems on PTP time: their stamps are exact, and `sync.method = "start"` with their accuracy gives
+    the offset, the truth's C and E (cross-correlation would absorb the lead of D), and small intervals."""
+    import json
+
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+
+    raw = tmp_path / "raw"
+    simulate_to(Scenario(run_id="PTP", case="field", duration_s=180.0, seed=21,
+                         artefacts={"posture_offset_s": 2.5, "posture_drift_ppm": 0.0, "start_error_s": 0.0}),
+                raw, fmt="csv")
+    truth = json.loads((raw / "truth" / "PTP.json").read_text())
+    results = {}
+    for method in ("auto", "start"):
+        result = _run_with(raw, tmp_path / method, f"sync.method={method}", "sync.start_se_s=2e-6")
+        assert result.exit_code == 0, result.output
+        results[method] = json.loads((tmp_path / method / "PTP" / "results.json").read_text())
+    start, auto = results["start"], results["auto"]
+    assert auto["sync"]["method"] == "xcorr" and start["sync"]["method"] == "start"
+    assert start["sync"]["offset_s"] == pytest.approx(2.5, abs=1e-6)
+    assert start["sync"]["offset_se_s"] == 2e-6
+    f = start["fits"]["D3"]
+    clean = truth["fits_clean"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        assert f["ci95"][key][0] <= clean[key] <= f["ci95"][key][1], key
+        assert f["se_clock"][key] < 0.01 * f["se_hac"][key]  # microseconds do not move C and E
+    assert abs(f["C_per_deg"] / clean["C_per_deg"] - 1) < abs(auto["fits"]["D3"]["C_per_deg"] / clean["C_per_deg"] - 1)
+    # a method the run cannot use fails the run, with what would do
+    result = _run_with(raw, tmp_path / "pulse", "sync.method=pulse")
+    assert result.exit_code != 0
+    failed = json.loads((tmp_path / "pulse" / "PTP" / "results.json").read_text())
+    message = failed["errors"][0]["message"]
+    assert "no sync channel (sync_V) in the wheelset and the posture log" in message, message
+    assert "'auto' tries the pulse, cross-correlation and the start stamps in turn" in result.output + message

@@ -9,7 +9,8 @@ Three methods, best first (docs/signal.md):
    coarse offset from the start stamps; windows along the record give the drift. The lead
    of the wheel forces over the car-body posture is absorbed into the offset. It is in
    :mod:`fieldtest.core.xcorr`, with the physical lag of D that a pulse-synced run measures.
-3. ``start``: the start stamps alone, good to a second or two.
+3. ``start``: the start stamps alone, good to a second or two when the clocks were set by
+   hand, and to far less when both systems share GPS or PTP time (``sync.start_se_s``).
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ class ClockMap:
     quality: float
     physical_lag_s: float | None = None
     #: Standard error of the mapped time at the middle of the measurements the map rests on
-    #: (the matched pulse edges, or the correlation windows): the shift the fit sees on
-    #: average. None when the method cannot measure it (start stamps, too few windows).
+    #: (the matched pulse edges, or the correlation windows; for the start stamps, their
+    #: stated accuracy): the shift the fit sees on average. None when too few correlation
+    #: windows line up with D to measure it.
     offset_se_s: float | None = None
     #: Degrees of freedom of that standard error (what its t quantile needs: few windows, few)
     offset_se_dof: int | None = None
@@ -180,9 +182,15 @@ def line_se(resid: np.ndarray, *, fitted: int = 2, floor: float = 0.0) -> dict:
     return {"offset_se_s": max(s, floor) / float(np.sqrt(n)), "offset_se_dof": max(n - fitted, 1)}
 
 
-def sync_by_start(coarse_offset_s: float | None) -> ClockMap:
-    """The start stamps alone: zero drift, low quality."""
+def sync_by_start(coarse_offset_s: float | None, *, se_s: float = 1.0) -> ClockMap:
+    """The start stamps alone: zero drift, and an offset good to ``se_s`` (a standard error, s).
+
+    Clocks set by hand are good to a second or two; two systems that share GPS or PTP time
+    are good to far less, and say so through ``se_s``.
+    """
     if coarse_offset_s is None:
         raise SyncError("neither a sync pulse, nor a correlation, nor start stamps are available to align the clocks")
-    return ClockMap("start", float(coarse_offset_s), 0.0, 0.1,
-                    warnings=["clocks aligned by start stamps alone, good to a second or two"])
+    return ClockMap("start", float(coarse_offset_s), 0.0, 0.1, offset_se_s=float(se_s),
+                    warnings=[f"clocks aligned by the start stamps alone, taken as good to {se_s:g} s "
+                              "(sync.start_se_s: set it to what a common GPS or PTP time gives, when both systems "
+                              "use one)"])

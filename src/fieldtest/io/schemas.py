@@ -35,8 +35,9 @@ class Sync(_Doc):
         description="what fixed the clocks: a shared pulse, cross-correlation of D with posture, or the start stamps")
     offset_s: Number = Field(description="s; t_wheelset = offset_s + (1 + drift_ppm·1e-6)·t_posture")
     offset_se_s: Number = Field(None, description="s; standard error of that map at the middle of what it rests on "
-                                                  "(the matched pulse edges, or the correlation windows); null with "
-                                                  "the start stamps alone, or too few windows to measure it")
+                                                  "(the matched pulse edges, or the correlation windows; for the "
+                                                  "start stamps, sync.start_se_s); null when too few correlation "
+                                                  "windows line up with D to measure it")
     offset_se_dof: int | None = Field(None, description="degrees of freedom of offset_se_s (matched edges or "
                                                         "windows, less what their line or mean used)")
     drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")

@@ -100,8 +100,10 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
 
 
 def _ms(seconds) -> str:
-    """A time in milliseconds for a table, or an en dash."""
-    return "–" if seconds is None else f"{num(seconds * 1e3, 3)} ms"
+    """A short time for a table: in milliseconds below a second, else in seconds; or an en dash."""
+    if seconds is None:
+        return "–"
+    return f"{num(seconds, 3)} s" if seconds >= 1.0 else f"{num(seconds * 1e3, 3)} ms"
 
 
 def _spectra_section(r: dict, figs: dict) -> Section:

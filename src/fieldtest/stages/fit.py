@@ -144,11 +144,11 @@ def clock_note(fit, sync: dict) -> tuple[str, bool]:
     per_10ms = f"each 10 ms the clock is off moves C by {moved['C_per_deg']:+.1%} and E by {moved['E_per_m']:+.1%}"
     se = sync.get("offset_se_s")
     if fit.se_clock is None or se is None:
-        why = ("the start stamps alone" if sync.get("method") == "start"
-               else "fewer than three correlation windows along the record line up with D")
-        return f"the clock offset's uncertainty is not measured ({why}): the intervals leave it out; {per_10ms}", True
+        return (f"the clock offset's uncertainty is not measured (fewer than three correlation windows along the "
+                f"record line up with D): the intervals leave it out; {per_10ms}"), True
     wider = fit.widening()
-    text = (f"the clock offset's standard error ({se * 1e3:.3g} ms) is in the intervals: it widens C's by "
+    size = f"{se:.3g} s" if se >= 1.0 else f"{se * 1e3:.3g} ms"
+    text = (f"the clock offset's standard error ({size}) is in the intervals: it widens C's by "
             f"{wider['C_per_deg']:.1%} and E's by {wider['E_per_m']:.1%}; {per_10ms}")
     if max(wider["C_per_deg"], wider["E_per_m"]) < CLOCK_DOMINATES:
         return text, False
@@ -227,9 +227,6 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
             "pulse: any lead of D over the posture is absorbed into that offset, so C and E describe D against the "
             "posture moved by it; how much that changes them depends on the vehicle, and only a run with a shared "
             "sync pulse measures it (see its sync_effect)")
-    elif sync.get("method") == "start":
-        out.warnings.append("clocks were aligned by the start stamps alone (good to a second or two): C and E are "
-                            "fitted to posture that may be shifted against D by that much")
     lag = sync.get("physical_lag_s")
     lag = float(lag) if sync.get("method") == "pulse" and lag is not None and np.isfinite(lag) else None
     position = aligned if "position_m" in aligned.columns else None

@@ -81,14 +81,19 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
                         "together (set start in run.toml for the source without one)")
     fs = params.grid_rate_hz
     clock, errors = None, []
-    if "sync_V" in w.reader.columns and "sync_V" in p.reader.columns:
+    tried = {"auto": ("pulse", "xcorr", "start")}.get(params.method, (params.method,))
+    unpulsed = [name for name, source in (("wheelset", w), ("posture", p)) if "sync_V" not in source.reader.columns]
+    if "pulse" in tried and unpulsed:
+        if params.method == "pulse":  # auto goes on in silence: most runs have no pulse
+            errors.append(f"pulse: no sync channel (sync_V) in the {' and the '.join(unpulsed)} log")
+    elif "pulse" in tried:
         try:
             clock = sync_by_pulse(_edges(w), _edges(p), coarse_offset_s=coarse or 0.0, search_s=params.search_s,
                                   sfreq_hz=fs, max_drift_ppm=params.max_drift_ppm,
                                   falling_w=_edges(w, falling=True), falling_p=_edges(p, falling=True))
         except SyncError as exc:
             errors.append(f"pulse: {exc.message}")
-    if clock is None:
+    if clock is None and "xcorr" in tried:
         loads = [c for c in w.reader.columns if c.startswith("P_")]
         wheelset = w.read([TIME_COLUMN, *loads], 0, w.n)
         lee_w = indices.leeward_frame({k: v for k, v in wheelset.items() if k != TIME_COLUMN}, leeward_side)
@@ -104,11 +109,16 @@ def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side
                                   max_drift_ppm=params.max_drift_ppm)
         except SyncError as exc:
             errors.append(f"xcorr: {exc.message}")
-    if clock is None:
+    if clock is None and "start" in tried:
         try:
-            clock = sync_by_start(coarse)
+            clock = sync_by_start(coarse, se_s=params.start_se_s)
         except SyncError as exc:
-            raise SyncError("; ".join([*errors, exc.message]), hint=zone_hint(coarse)) from exc
+            errors.append(exc.message)
+    if clock is None:
+        hint = zone_hint(coarse) or (f"sync.method = '{params.method}' tries only that method; 'auto' tries the "
+                                     "pulse, cross-correlation and the start stamps in turn"
+                                     if params.method != "auto" else None)
+        raise SyncError("; ".join(errors), hint=hint)
     clock.warnings = warnings + [f"sync fell back past {e}" for e in errors] + clock.warnings
     return clock
 
