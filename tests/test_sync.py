@@ -225,6 +225,11 @@ def test_sync_method_start_for_clocks_on_common_time_and_a_method_that_cannot_ru
         assert f["ci95"][key][0] <= clean[key] <= f["ci95"][key][1], key
         assert f["se_clock"][key] < 0.01 * f["se_hac"][key]  # microseconds do not move C and E
     assert abs(f["C_per_deg"] / clean["C_per_deg"] - 1) < abs(auto["fits"]["D3"]["C_per_deg"] / clean["C_per_deg"] - 1)
+    # on true time the lead of D is measured, as with a pulse, and what cross-correlation would do
+    assert start["sync"]["physical_lag_s"] == pytest.approx(truth["sync"]["physical_lag_s"]["roll_deg"], abs=0.01)
+    assert start["sync_effect"]["lag_s"] == start["sync"]["physical_lag_s"]
+    assert any("measured on the start stamps' common time" in n for n in start["notes"])
+    assert "physical_lag_s" not in auto["sync"] and auto.get("sync_effect") is None
     # a method the run cannot use fails the run, with what would do
     result = _run_with(raw, tmp_path / "pulse", "sync.method=pulse")
     assert result.exit_code != 0
@@ -232,3 +237,28 @@ def test_sync_method_start_for_clocks_on_common_time_and_a_method_that_cannot_ru
     message = failed["errors"][0]["message"]
     assert "no sync channel (sync_V) in the wheelset and the posture log" in message, message
     assert "'auto' tries the pulse, cross-correlation and the start stamps in turn" in result.output + message
+
+
+def test_the_campaign_pools_runs_on_true_time_and_leaves_cross_correlated_ones_out(tmp_path):
+    """Start stamps good to 1 ms count as true time, as a pulse does; stamps of clocks set by hand do not."""
+    import json
+
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+    from fieldtest.stages.campaign import aggregate
+
+    out = tmp_path / "out"
+    for seed, run_id in enumerate(("PTP", "HAND", "XC")):
+        simulate_to(Scenario(run_id=run_id, case="A", duration_s=60.0, seed=seed), tmp_path / "raw", fmt="csv")
+    result = _run_with(tmp_path / "raw", out)  # no pulse: all three by cross-correlation
+    assert result.exit_code == 0, result.output
+    for run_id, sync in (("PTP", {"method": "start", "offset_se_s": 2e-6}),
+                         ("HAND", {"method": "start", "offset_se_s": 1.0})):
+        path = out / run_id / "results.json"  # as start stamps on common time, and set by hand, would have it
+        doc = json.loads(path.read_text())
+        doc["sync"] |= sync
+        path.write_text(json.dumps(doc))
+    doc = aggregate(out, ["HAND", "PTP", "XC"])
+    assert doc["pooled"]["D3"]["runs"] == ["PTP"]
+    assert set(doc["excluded_from_pooling"]) == {"HAND", "XC"}
+    assert "runs on true time (a pulse, or start stamps good to 1 ms) are pooled" in doc["excluded_from_pooling"]["XC"]

@@ -170,6 +170,18 @@ def sync_by_pulse(edges_w: np.ndarray, edges_p: np.ndarray, *, coarse_offset_s: 
                     warnings=warnings)
 
 
+#: A map whose offset is known this well (standard error, s) puts both logs on one true time:
+#: the lead of D over the posture can be measured on it, and it absorbs none of that lead.
+TRUE_TIME_SE_S = 1e-3
+
+
+def on_true_time(method: str | None, offset_se_s: float | None) -> bool:
+    """Whether a clock map puts both logs on one true time: a pulse, or start stamps within 1 ms."""
+    if method == "pulse":
+        return True
+    return method == "start" and offset_se_s is not None and offset_se_s <= TRUE_TIME_SE_S
+
+
 def line_se(resid: np.ndarray, *, fitted: int = 2, floor: float = 0.0) -> dict:
     """Standard error of a fitted line (or, with ``fitted=1``, a mean) at the mean of its points: ``s/√n``.
 

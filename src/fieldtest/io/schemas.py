@@ -42,7 +42,8 @@ class Sync(_Doc):
                                                         "windows, less what their line or mean used)")
     drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")
     quality: Number = Field(description="1: pulse edges fitted exactly or a perfect correlation; 0: no confidence")
-    physical_lag_s: Number = Field(None, description="s; with a pulse only: lag of D behind roll (negative: D leads)")
+    physical_lag_s: Number = Field(None, description="s; on true time only (a pulse, or start stamps good to 1 ms): "
+                                                     "lag of D behind roll (negative: D leads)")
 
 
 class SpectralPeak(_Doc):
@@ -108,12 +109,12 @@ class Fit(_Doc):
 
 
 class SyncEffect(_Doc):
-    """On a pulse-synced run: what cross-correlation sync would have done to D3."""
+    """On a run on true time (a pulse, or start stamps good to 1 ms): what cross-correlation sync would have done."""
 
     lag_s: Number = Field(description="s; the measured lag of D behind the posture (negative: D leads)")
     C_per_deg_xcorr: Number = Field(description="1/deg; C refitted with the posture moved by that lag")
     E_per_m_xcorr: Number = Field(description="1/m; E refitted likewise")
-    r2: Number = Field(description="1; D3's r² on the pulse-synced clocks")
+    r2: Number = Field(description="1; D3's r² on the clocks on true time")
     r2_xcorr: Number = Field(description="1; its r² with the posture moved by the lag")
     C_change: Number = Field(description="1; C_per_deg_xcorr / C_per_deg − 1")
     E_change: Number = Field(description="1; E_per_m_xcorr / E_per_m − 1")
@@ -179,7 +180,7 @@ class Prediction(_Doc):
     band: str = Field(description="how the band around D̂ was made: level-dependent, or constant (older "
                                   "coefficients.json)")
     lag_s: Number = Field(description="s; how far D̂ lags D (the posture follows the wheel forces), from the "
-                                      "calibration's pulse-synced runs; null when none had a pulse")
+                                      "calibration's runs on true time; null when none was on it")
     D_hat_max: Number = Field(description="1; largest |D̂|")
     warning_level: float = Field(description="1")
     limit: float = Field(description="1")
@@ -216,7 +217,7 @@ class Results(_Doc):
     peaks: list[Peak] = Field(description="the largest maxima of |D| (fit.n_peaks), with each model's CerrD")
     safety: Safety | None = Field(description="maxima and exceedances of the safety indices; null before fit ran")
     prediction: Prediction | None = Field(None, description="fieldtest predict only")
-    sync_effect: SyncEffect | None = Field(None, description="pulse-synced runs only: the effect cross-correlation "
+    sync_effect: SyncEffect | None = Field(None, description="runs on true time only: the effect cross-correlation "
                                                              "sync would have had on C and E")
     provenance: Provenance = Field(description="what produced these numbers")
 
@@ -263,7 +264,7 @@ class Coefficients(_Doc):
     prediction_band: PredictionBand = Field(description="the level-dependent band fieldtest predict uses")
     coverage_at_peaks: PeakCoverage = Field(description="the band's coverage of D at the calibration runs' "
                                                         "largest peaks (in sample)")
-    lag_s: Number = Field(description="s; how far D̂ lags D, from the pulse-synced calibration runs")
+    lag_s: Number = Field(description="s; how far D̂ lags D, from the calibration runs on true time")
     runs_agree: bool | None = Field(description="whether the runs' slopes (C, E) agree within their intervals "
                                                 "(Cochran's Q, p ≥ 0.05); null with one run")
     agreement: dict[str, Agreement] = Field(description="coefficient → how well the runs agree on it")

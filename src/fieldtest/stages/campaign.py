@@ -14,6 +14,7 @@ from fieldtest.core.blocks import carry_blocks
 from fieldtest.core.models import MODELS
 from fieldtest.core.peaks import PEAK_OVERLAP, PeakFinder
 from fieldtest.core.pooling import pool
+from fieldtest.core.sync import on_true_time
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.store import write_json
 from fieldtest.stages.filter import FILTERED
@@ -44,8 +45,9 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
 
     The pooled coefficients of each model are the random-effects combination of the runs
     that fitted it (:func:`fieldtest.core.pooling.pool`). When any run's clocks were fixed
-    by a sync pulse, only such runs are pooled: signal-based sync absorbs the lead of D over
-    the posture and biases C and E (docs/model.md). Runs agree when Cochran's Q finds no
+    by a sync pulse, or by start stamps on a common time good to 1 ms, only such runs are
+    pooled: signal-based sync absorbs the lead of D over the posture and biases C and E
+    (docs/model.md). Runs agree when Cochran's Q finds no
     difference in the slopes (C, E, H, I); j is not tested, since it carries each run's
     posture zero offsets. The prediction interval of
     coefficients.json is the 2.5–97.5 % range of the residuals that the pooled D3 leaves on
@@ -58,10 +60,11 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
             results[run_id] = json.loads(path.read_text(encoding="utf-8"))
     rows = [_row(r) for r in results.values()]
     fitted = [r for r in results.values() if r["status"] == "ok" and r.get("fits")]
-    pulsed = [r for r in fitted if (r.get("sync") or {}).get("method") == "pulse"]
-    ok = pulsed or fitted
-    excluded = {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; pulse-synced runs are pooled"
-                for r in fitted if r not in ok}
+    true_time = [r for r in fitted if on_true_time((r.get("sync") or {}).get("method"),
+                                                    (r.get("sync") or {}).get("offset_se_s"))]
+    ok = true_time or fitted
+    excluded = {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (a pulse, "
+                             "or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
         runs = [r for r in ok if name in r["fits"]]

@@ -114,7 +114,7 @@ def decimated(reader: TableReader, *, block: int, step: int, fs: float, lag_s: f
 
 
 def sync_effect(shifted, reference) -> dict | None:
-    """What cross-correlation sync would have done to D3 on a pulse-synced run.
+    """What cross-correlation sync would have done to D3 on a run on true time (a pulse, or exact stamps).
 
     Cross-correlation moves the posture so that it lines up with D, absorbing the measured
     lag of D behind the posture. ``shifted`` gives the decimated rows with roll and lateral
@@ -132,6 +132,10 @@ def sync_effect(shifted, reference) -> dict | None:
 
 #: A clock that widens C's or E's interval this much (doubles it) decides them more than the data do.
 CLOCK_DOMINATES = 1.0
+
+
+def _on_what(sync: dict) -> str:
+    return "with the pulse" if sync.get("method") == "pulse" else "on the start stamps' common time"
 
 
 def clock_note(fit, sync: dict) -> tuple[str, bool]:
@@ -228,7 +232,7 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
             "posture moved by it; how much that changes them depends on the vehicle, and only a run with a shared "
             "sync pulse measures it (see its sync_effect)")
     lag = sync.get("physical_lag_s")
-    lag = float(lag) if sync.get("method") == "pulse" and lag is not None and np.isfinite(lag) else None
+    lag = float(lag) if lag is not None and np.isfinite(lag) else None  # measured only on true time
     position = aligned if "position_m" in aligned.columns else None
     keep = 200 * params.n_peaks
     while True:
@@ -248,7 +252,7 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         if effect is not None:
             out.results["sync_effect"] = {"lag_s": lag, **effect}
             out.notes.append(
-                f"D leads the posture by {-lag:.3f} s (measured with the pulse); aligned by cross-correlation "
+                f"D leads the posture by {-lag:.3f} s (measured {_on_what(sync)}); aligned by cross-correlation "
                 f"instead, this run's C would change by {effect['C_change']:+.1%} and E by {effect['E_change']:+.1%}")
 
     peaks = []

@@ -11,7 +11,7 @@ from fieldtest.core import indices
 from fieldtest.core.blocks import block_rows, median, spans
 from fieldtest.core.clean import grid_span
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.core.sync import ClockMap, rising_edges, sync_by_pulse, sync_by_start
+from fieldtest.core.sync import ClockMap, on_true_time, rising_edges, sync_by_pulse, sync_by_start
 from fieldtest.core.xcorr import lag_from, lag_products, sync_by_xcorr
 from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
@@ -233,7 +233,7 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     if counts["undefined"]:
         out.warnings.append(f"P_L + P_W is below {params.min_load_fraction:.0%} of its median at {counts['undefined']} "
                             "sample(s): D is undefined there and those samples are invalid")
-    if clock.method == "pulse" and counts["valid"] > 10 * fs:
+    if on_true_time(clock.method, clock.offset_se_s) and counts["valid"] > 10 * fs:
         clock.physical_lag_s = _physical_lag(TableReader(store.path(NAME, ALIGNED)), block=block, sfreq_hz=fs,
                                              threads=ctx.threads)
     write_json(store.path(NAME, CLOCK), {**clock.to_dict(), "details": clock.details})
