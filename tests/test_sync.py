@@ -177,7 +177,9 @@ def test_the_offsets_standard_error_matches_its_error_for_pulse_and_xcorr(durati
 
 def test_start_stamps_carry_their_stated_accuracy_and_xcorr_measures_even_ten_seconds():
     assert sync_by_start(1.5).offset_se_s == 1.0  # clocks set by hand: good to a second or two
+    assert sync_by_start(1.5).quality == 0.1
     clock = sync_by_start(1.5, se_s=2e-6)  # both systems on PTP time
+    assert clock.quality == pytest.approx(0.998)
     assert clock.to_dict()["offset_se_s"] == 2e-6 and clock.offset_se_dof is None
     assert "taken as good to 2e-06 s (sync.start_se_s" in clock.warnings[0]
     pair = Pair(offset_s=2.0, drift_ppm=0.0, duration_s=14.0, seed=2)  # 10 s of posture: four windows of 2.5 s

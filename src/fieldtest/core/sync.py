@@ -202,7 +202,9 @@ def sync_by_start(coarse_offset_s: float | None, *, se_s: float = 1.0) -> ClockM
     """
     if coarse_offset_s is None:
         raise SyncError("neither a sync pulse, nor a correlation, nor start stamps are available to align the clocks")
-    return ClockMap("start", float(coarse_offset_s), 0.0, 0.1, offset_se_s=float(se_s),
+    # quality: 0.1 for stamps set by hand, towards 1 as a common time comes within TRUE_TIME_SE_S
+    quality = float(np.clip(1.0 - se_s / TRUE_TIME_SE_S, 0.1, 1.0))
+    return ClockMap("start", float(coarse_offset_s), 0.0, quality, offset_se_s=float(se_s),
                     warnings=[f"clocks aligned by the start stamps alone, taken as good to {se_s:g} s "
                               "(sync.start_se_s: set it to what a common GPS or PTP time gives, when both systems "
                               "use one)"])

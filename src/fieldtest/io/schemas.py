@@ -41,7 +41,8 @@ class Sync(_Doc):
     offset_se_dof: int | None = Field(None, description="degrees of freedom of offset_se_s (matched edges or "
                                                         "windows, less what their line or mean used)")
     drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")
-    quality: Number = Field(description="1: pulse edges fitted exactly or a perfect correlation; 0: no confidence")
+    quality: Number = Field(description="1: pulse edges fitted exactly, a perfect correlation, or start stamps on a "
+                                        "common time far within 1 ms; 0: no confidence (start stamps set by hand: 0.1)")
     physical_lag_s: Number = Field(None, description="s; on true time only (a pulse, or start stamps good to 1 ms): "
                                                      "lag of D behind roll (negative: D leads)")
 

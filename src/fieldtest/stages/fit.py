@@ -229,8 +229,8 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         out.warnings.append(
             f"clocks were aligned by cross-correlation (offset {sync.get('offset_s', float('nan')):.3f} s), not by a "
             "pulse: any lead of D over the posture is absorbed into that offset, so C and E describe D against the "
-            "posture moved by it; how much that changes them depends on the vehicle, and only a run with a shared "
-            "sync pulse measures it (see its sync_effect)")
+            "posture moved by it; how much that changes them depends on the vehicle, and only a run on true time (a "
+            "shared sync pulse, or start stamps on a common GPS or PTP time) measures it (see its sync_effect)")
     lag = sync.get("physical_lag_s")
     lag = float(lag) if lag is not None and np.isfinite(lag) else None  # measured only on true time
     position = aligned if "position_m" in aligned.columns else None
