@@ -43,7 +43,7 @@ test: $(VENV)/.installed-test
 ## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording), and ingest of every format
 ## beside the commit before the readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
-NUMBERS_BASELINE ?= 28b77b2
+NUMBERS_BASELINE ?= d9641de
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf --capacity
