@@ -28,6 +28,13 @@ def num(value, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
 
+def short_time(seconds) -> str:
+    """A short time in words: in milliseconds below a second, else in seconds (3 digits); an en dash for nothing."""
+    if seconds is None:
+        return "–"
+    return f"{num(seconds, 3)} s" if seconds >= 1.0 else f"{num(seconds * 1e3, 3)} ms"
+
+
 def interval(ci, digits: int = 4) -> str:
     return f"[{num(ci[0], digits)}, {num(ci[1], digits)}]" if ci else "–"
 

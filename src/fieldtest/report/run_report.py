@@ -25,6 +25,7 @@ from fieldtest.report.document import (
     interval,
     num,
     numeric,
+    short_time,
 )
 from fieldtest.report.run_figures import MODEL_ORDER, run_figures
 
@@ -87,7 +88,7 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
         s, qs = r["sync"], quality["sync"]
         spikes = sum((qs.get("spikes_removed") or {}).values())
         blocks.append(Table([cells(s["method"], *numeric(
-            num(s["offset_s"], 7), _ms(s.get("offset_se_s")), num(s["drift_ppm"], 4), num(s["quality"], 3),
+            num(s["offset_s"], 7), short_time(s.get("offset_se_s")), num(s["drift_ppm"], 4), num(s["quality"], 3),
             num(s.get("physical_lag_s"), 3), str(spikes),
             f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],
             ["sync method", "offset (s)", "its standard error", "drift (ppm)", "quality", "physical lag of D (s)",
@@ -97,13 +98,6 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
     blocks.append(figure_or_note(figs["alignment"], "D and roll, each low-passed at 2 Hz and normalised, around the "
                                  "largest |D|: on their own clocks, then after sync."))
     return Section("quality", "Data quality", blocks)
-
-
-def _ms(seconds) -> str:
-    """A short time for a table: in milliseconds below a second, else in seconds; or an en dash."""
-    if seconds is None:
-        return "–"
-    return f"{num(seconds, 3)} s" if seconds >= 1.0 else f"{num(seconds * 1e3, 3)} ms"
 
 
 def _spectra_section(r: dict, figs: dict) -> Section:

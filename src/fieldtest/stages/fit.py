@@ -14,6 +14,7 @@ from fieldtest.core.signals import TIME_COLUMN
 from fieldtest.errors import SignalError, StageError
 from fieldtest.io.blocks import TableReader, TableWriter
 from fieldtest.io.store import read_json
+from fieldtest.report.document import short_time
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.filter import FILTERED
 from fieldtest.stages.params import FitParams
@@ -151,8 +152,7 @@ def clock_note(fit, sync: dict) -> tuple[str, bool]:
         return (f"the clock offset's uncertainty is not measured (fewer than three correlation windows along the "
                 f"record line up with D): the intervals leave it out; {per_10ms}"), True
     wider = fit.widening()
-    size = f"{se:.3g} s" if se >= 1.0 else f"{se * 1e3:.3g} ms"
-    text = (f"the clock offset's standard error ({size}) is in the intervals: it widens C's by "
+    text = (f"the clock offset's standard error ({short_time(se)}) is in the intervals: it widens C's by "
             f"{wider['C_per_deg']:.1%} and E's by {wider['E_per_m']:.1%}; {per_10ms}")
     if max(wider["C_per_deg"], wider["E_per_m"]) < CLOCK_DOMINATES:
         return text, False
