@@ -23,6 +23,9 @@ SAMPLE = Path(__file__).parent.parent / "data" / "raw" / "sample"
     ("Roll [°]", "roll", "deg"), ("P_li kN", "P_left", "kN"), ("P_re [kN]", "P_right", "kN"),
     ("Querversatz (mm)", "lateral", "mm"), ("ay_axlebox_ms2", "ay_wheelset", "m/s^2"), ("Wankwinkel", "roll", None),
     ("dz_sec_left_mm", "dz_sec_left", "mm"), ("PPS", "sync", None), ("wind_dir_deg", "wind_direction", "deg"),
+    ("Wheel load left [kN]", "P_left", "kN"), ("WheelLoad_R", "P_right", None), ("Radlast links [kN]", "P_left", "kN"),
+    ("Querkraft rechts [kN]", "Q_right", "kN"), ("Führungskraft li", "Q_left", None), ("P1L", "P_left", None),
+    ("Q2R [kN]", "Q_right", "kN"),
 ])
 def test_names_map_to_signals(name, signal, unit):
     got, got_unit, _ = match_signal(name)
@@ -31,6 +34,28 @@ def test_names_map_to_signals(name, signal, unit):
 
 def test_unknown_names_are_not_guessed():
     assert match_signal("Temperatur_Lager") is None
+
+
+@pytest.mark.parametrize(("name", "unit"), [
+    ("Y_li [kN]", None),  # before: lateral, a displacement in kN
+    ("Lateral", "kN"), ("Roll", "mm"), ("Speed", "deg"),  # the unit the file declares rules a signal out
+    ("Y/Q left", None), ("Q/P re", None),  # before: Q_left, a quotient taken for a force
+])
+def test_a_name_is_never_taken_for_a_signal_of_another_kind(name, unit):
+    assert match_signal(name, unit=unit) is None
+
+
+def test_en14363_names_are_read_as_such():
+    """EN 14363 calls the vertical wheel force Q and the lateral Y: with both and no P, Q is P and Y is Q."""
+    from fieldtest.io.draft_names import en14363_names
+
+    names = ["Q_li [kN]", "Q_re [kN]", "Y_li [kN]", "Y_re [kN]"]
+    assert en14363_names(names) and en14363_names(["Q1L", "Q1R", "Y1L", "Y1R"])
+    assert [match_signal(n, en14363=True)[0] for n in names] == ["P_left", "P_right", "Q_left", "Q_right"]
+    assert not en14363_names(["P_li", "P_re", "Q_li", "Q_re"])  # the paper's own letters
+    assert not en14363_names(["Q_li", "Q_re", "P_li", "Y_li"])  # a P of a side: not EN 14363
+    assert not en14363_names(["Q_li", "Q_re", "y_cg"], {"y_cg": "mm"})  # y with no side: the displacement
+    assert not en14363_names(["Q_li", "Q_re", "Y_li"], {"Y_li": "mm"})  # y in mm: a displacement
 
 
 def _draft_and_ingest(run: Path, out: Path):
@@ -57,7 +82,8 @@ def test_catman_layout(tmp_path):
     assert outcome.ok, (outcome.errors, text)
     assert "delimiter = \"\\t\"" in text and "skip_rows = 2" in text and "units_row = true" in text
     _check_posture(tables)
-    assert todo == ["leeward_side: the side the crosswind blows toward"]
+    assert todo[0] == "leeward_side: the side the crosswind blows toward" and len(todo) == 2
+    assert todo[1].startswith("[sources.wheelset]: no file with wheel forces (P_left, P_right) was found")
 
 
 def test_dewesoft_layout_with_decimal_commas_and_cp1252(tmp_path):
@@ -243,3 +269,55 @@ def test_drafts_of_the_sample_runs_give_the_shipped_coefficients(tmp_path):
         want = json.loads((tmp_path / "out_shipped" / run / "results.json").read_text())["fits"]["D3"]
         for key in ("C_per_deg", "E_per_m"):
             assert got[key] == pytest.approx(want[key], rel=0.01), (run, key)
+
+
+def test_an_en14363_wheelset_tdms_beside_a_camera_is_drafted_and_read(tmp_path):
+    """A German lab's TDMS names the vertical force Q and the lateral Y (EN 14363). Before, Q_li was drafted as
+    fieldtest's lateral Q and Y_li as the posture's lateral displacement, and the file became the posture log."""
+    from nptdms import ChannelObject, GroupObject, TdmsWriter
+
+    run = tmp_path / "R"
+    run.mkdir()
+    rng = np.random.default_rng(0)
+    vert = {side: 60 + rng.standard_normal(T.size) for side in ("li", "re")}
+    lat = {side: 5 + rng.standard_normal(T.size) for side in ("li", "re")}
+    timing = {"wf_increment": 1 / 260, "wf_start_offset": 0.0, "wf_start_time": np.datetime64(START, "us")}
+    kN = {**timing, "unit_string": "kN"}
+    with TdmsWriter(run / "Radsatz_0001.tdms") as writer:
+        writer.write_segment([GroupObject("Messdaten"),
+                              *(ChannelObject("Messdaten", f"Q_{s}", vert[s], properties=kN) for s in vert),
+                              *(ChannelObject("Messdaten", f"Y_{s}", lat[s], properties=kN) for s in lat),
+                              ChannelObject("Messdaten", "Y/Q li", lat["li"] / vert["li"], properties=timing)])
+    (run / "camera.csv").write_text("\n".join(["Time,Roll [deg],Lateral [mm]",
+                                               *(f"{t:.6f},{r:.9f},{y * 1000:.9f}" for t, r, y in zip(T, ROLL, LAT))])
+                                    + "\n")
+    text, todo, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert '[sources.posture]\nformat = "csv"\nfile = "camera.csv"' in text
+    assert '[sources.wheelset.channels.P_left]\ncolumn = "Q_li"  # CHECK: EN 14363 names, Q vertical' in text
+    assert '[sources.wheelset.channels.Q_right]\ncolumn = "Y_re"  # CHECK: EN 14363' in text
+    assert "# not mapped: Y/Q li" in text
+    cols, _ = tables["wheelset"]
+    np.testing.assert_allclose(cols["P_left_N"], vert["li"] * 1e3, rtol=1e-12)
+    np.testing.assert_allclose(cols["Q_right_N"], lat["re"] * 1e3, rtol=1e-12)
+    _check_posture(tables)
+    assert not any(t.startswith("[sources.wheelset]") for t in todo)
+
+
+def test_files_the_draft_does_not_use_are_named(tmp_path):
+    """Before, a readable file whose names mapped to nothing, a file of neither role and a second posture log
+    were dropped without a word, and a folder without wheel forces drafted no hint that calibration needs them."""
+    run = tmp_path / "R"
+    run.mkdir()
+    rows = [f"{t:.6f},{r:.9f},{y:.9f}" for t, r, y in zip(T, ROLL, LAT)]
+    (run / "a_posture.csv").write_text("\n".join(["time_s,roll_deg,lateral_m", *rows]) + "\n")
+    (run / "b_camera2.csv").write_text("\n".join(["time_s,roll_deg,lateral_m", *rows]) + "\n")
+    (run / "c_forces.csv").write_text("\n".join(["time_s,Wheel force left,Wheel force right", *rows]) + "\n")
+    (run / "d_gps.csv").write_text("\n".join(["time_s,speed_kmh,position_km", *rows]) + "\n")
+    text, todo = draft_run(run)
+    assert 'file = "a_posture.csv"' in text
+    assert "# skipped b_camera2.csv: another posture log; a_posture.csv was taken" in text
+    assert ("# skipped c_forces.csv: no column name maps to a signal ('Wheel force left', 'Wheel force right')"
+            in text)
+    assert "# skipped d_gps.csv: maps only to position, speed, neither wheel forces (P) nor posture" in text
+    assert any(t.startswith("[sources.wheelset]: no file with wheel forces") for t in todo), todo

@@ -40,13 +40,24 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
         except Exception as exc:  # a file no reader can open is reported, not a crash
             skipped.append(f"{path.name}: cannot be read ({type(exc).__name__}: {exc})")
             continue
-        if found is not None and found.channels:
+        if found is None:
+            continue
+        if found.channels:
             drafts.append(found)
+        else:  # a file of a format fieldtest reads whose names it cannot map is named, never dropped unsaid
+            skipped.append(f"{path.name}: no column name maps to a signal ({_names(found.unmapped)}); name them in "
+                           "[sources.<source>.channels.<signal>] by hand")
     sources: dict[str, SourceDraft] = {}
     for d in drafts:
         names = d.signals()
         role = "wheelset" if {"P_left", "P_right"} & names else "posture" if {"roll", "lateral"} & names else None
-        if role and role not in sources:
+        if role is None:
+            skipped.append(f"{d.file}: maps only to {', '.join(sorted(names))}, neither wheel forces (P) nor posture "
+                           "(roll, lateral)")
+        elif role in sources:
+            skipped.append(f"{d.file}: another {role} log; {sources[role].file} was taken. Swap them in run.toml "
+                           "if this is the one")
+        else:
             allowed = signals_for(role)  # a posture file's speed channel is no posture signal
             d.unmapped += [f"{g.column} ({g.signal}, not a {role} signal)" for g in d.channels if g.signal not in allowed]
             d.channels = [g for g in d.channels if g.signal in allowed]
@@ -63,12 +74,20 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
              '# vehicle = "crh380a"   # a vehicle name or file, for the analytic coefficients',
              "# description = \"\"", ""]
     todo.append("leeward_side: the side the crosswind blows toward")
+    if "wheelset" not in sources:
+        todo.append("[sources.wheelset]: no file with wheel forces (P_left, P_right) was found; `fieldtest run` needs "
+                    "one to calibrate, `fieldtest predict` and `monitor` need the posture alone")
     for role in ("wheelset", "posture"):
         if role in sources:
             lines += _source_lines(role, sources[role], todo)
     for s in skipped:
         lines.append(f"# skipped {s}")
     return "\n".join(lines).rstrip() + "\n", todo
+
+
+def _names(names: list[str], most: int = 6) -> str:
+    shown = ", ".join(repr(n) for n in names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "") if names else "no columns"
 
 
 def _toml(value: object) -> str:
@@ -106,7 +125,8 @@ def _source_lines(role: str, d: SourceDraft, todo: list[str]) -> list[str]:
     for g in d.channels:
         lines.append("")
         lines.append(f"[sources.{role}.channels.{g.signal}]")
-        lines.append(f"column = {_toml(g.column)}" + ("" if g.sure else "  # CHECK: matched by its name"))
+        check = g.note or ("" if g.sure else "matched by its name")
+        lines.append(f"column = {_toml(g.column)}" + (f"  # CHECK: {check}" if check else ""))
         if g.group:
             lines.append(f"group = {_toml(g.group)}")
         if g.unit and not g.declared:

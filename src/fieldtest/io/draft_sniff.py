@@ -12,7 +12,7 @@ import numpy as np
 
 from fieldtest.core.timebase import check_time
 from fieldtest.errors import IngestError
-from fieldtest.io.draft_names import TIME_NAMES, TIME_UNITS, UNITS, match_signal, split_name
+from fieldtest.io.draft_names import TIME_NAMES, TIME_UNITS, UNITS, en14363_names, match_signal, split_name
 from fieldtest.io.readers.base import EPOCH_MIN_S
 from fieldtest.io.readers.base import TIME_UNITS as SECONDS_PER
 from fieldtest.io.readers.csv import DELIMITERS, NUMBER
@@ -42,6 +42,7 @@ class Guess:
     sure: bool
     group: str | None = None
     declared: bool = False  # the unit comes from the file (a units row, unit_string, an MDF4 unit)
+    note: str | None = None  # why the guess needs checking, beyond its name
 
 
 @dataclass
@@ -158,21 +159,8 @@ def draft_text(path: Path, run_dir: Path) -> SourceDraft:
         if seconds and seconds[0] < EPOCH_MIN_S:  # Unix times carry their start; a `start` would override it
             out.start = _metadata_start(lines[:header_at])
             out.first_time_s = seconds[0]
-    taken: set[str] = set()
-    for i, name in enumerate(names):
-        if i == time_i or not name:
-            continue
-        hit = match_signal(name, taken=taken)
-        if hit is None:
-            out.unmapped.append(name)
-            continue
-        signal, unit_from_name, sure = hit
-        cell = (units[i] or "").strip("[]() ").lower() if units_row else ""
-        unit_row = UNITS.get(cell) if cell else None
-        taken.add(signal)
-        # 'Grad' is degrees in German exports but gradians to pint: the draft writes the unit out
-        out.channels.append(Guess(signal, name, unit_row or unit_from_name, sure,
-                                  declared=unit_row is not None and cell != "grad"))
+    declared = dict(zip(names, units, strict=False)) if units_row else {}  # a short units row: no unit
+    _map_names(out, [n for i, n in enumerate(names) if i != time_i and n], declared)
     return out
 
 
@@ -304,17 +292,27 @@ def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
     return out
 
 
+EN14363_NOTE = "EN 14363 names, Q vertical and Y lateral; fieldtest has P vertical and Q lateral, as the paper"
+
+
 def _map_names(out: SourceDraft, names: list[str], declared: dict[str, str], *, group: str | None = None) -> None:
+    """Map column names to signals, each by its name and the unit the file declares for it (a units row,
+    a unit_string, an MDF4 unit), the force letters as the file's naming has them."""
     taken = out.signals()
+    cells = {name: (declared.get(name) or "").strip("[]() ").lower() for name in names}
+    units = {name: UNITS.get(cell) for name, cell in cells.items()}
+    en14363 = en14363_names(names, units)
     for name in names:
-        hit = match_signal(name, taken=taken)
+        hit = match_signal(name, taken=taken, unit=units[name], en14363=en14363)
         if hit is None:
             out.unmapped.append(name)
             continue
         signal, unit_from_name, sure = hit
-        unit = UNITS.get((declared.get(name) or "").strip("[]() ").lower())
         taken.add(signal)
-        out.channels.append(Guess(signal, name, unit or unit_from_name, sure, group=group, declared=unit is not None))
+        # 'Grad' is degrees in German exports but gradians to pint: the draft writes the unit out
+        out.channels.append(Guess(signal, name, units[name] or unit_from_name, sure, group=group,
+                                  declared=units[name] is not None and cells[name] != "grad",
+                                  note=EN14363_NOTE if en14363 and signal[0] in "PQ" else None))
 
 
 # --- the draft ------------------------------------------------------------------------------
