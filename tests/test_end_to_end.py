@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -83,3 +84,58 @@ def test_leeward_left_run_is_in_the_leeward_frame(campaign):
     peak = max(truth["LEFT"]["peaks"], key=lambda p: abs(p["D"]))
     i = int(np.argmin(np.abs(cols["time_s"] - peak["time_s"])))
     assert np.sign(cols["D"][i]) == np.sign(peak["D"])
+
+
+def _sign_warnings(results: dict) -> list[str]:
+    return [w for w in results["warnings"] if "lies below zero" in w or "leeward_side =" in w]
+
+
+def test_the_simulated_campaign_draws_no_sign_warning(campaign):
+    """Case B's reversed gust drives some peaks of D negative, which is no sign of a wrong leeward side."""
+    _, _, results = campaign
+    assert {run: _sign_warnings(r) for run, r in results.items()} == dict.fromkeys(results, [])
+
+
+def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_path):
+    """A camera whose roll (or lateral) is positive to the left gives C < 0 (or E < 0), which no vehicle has;
+    a wrong leeward_side turns D, roll and lateral together, so C and E stay but the peaks of D go negative.
+    Before, each ran through with no word; the analytic section showed the opposite sign at most."""
+    from fieldtest.runner.campaign_runs import process_campaign
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+    from fieldtest.stages.params import Params, ReportParams
+
+    base = simulate_to(Scenario(run_id="OK", case="A", duration_s=60.0, seed=5,
+                                artefacts={"pulse": True, "posture_offset_s": 2.0}), tmp_path / "raw", fmt="csv")
+    toml = (base / "run.toml").read_text()
+    def turned(column: str, unit: str) -> str:
+        channel = f'column = "{column}"\nunit = "{unit}"'
+        return toml.replace(channel, f"{channel}\nscale = -1.0")
+
+    edits = {
+        "ROLL": turned("roll_deg", "deg"),
+        "LATERAL": turned("lateral_mm", "mm"),
+        "LEEWARD": toml.replace('leeward_side = "right"', 'leeward_side = "left"'),
+    }
+    for run_id, text in edits.items():
+        assert text != toml, run_id
+        shutil.copytree(base, tmp_path / "raw" / run_id)
+        (tmp_path / "raw" / run_id / "run.toml").write_text(text.replace('run_id = "OK"', f'run_id = "{run_id}"'))
+    outcomes = process_campaign(tmp_path / "raw", tmp_path / "out", params=Params(report=ReportParams(pdf=False)),
+                                campaign=False)
+    assert all(o.ok for o in outcomes), [o.errors for o in outcomes]
+    got = {o.run_id: _sign_warnings(json.loads((tmp_path / "out" / o.run_id / "results.json").read_text()))
+           for o in outcomes}
+    assert got["OK"] == []
+    (roll,), (lateral,), (leeward,) = got["ROLL"], got["LATERAL"], got["LEEWARD"]
+    assert roll.startswith("D3's C is -0.0") and "scale = -1 in [sources.posture.channels.roll]" in roll
+    assert "the vehicle's analytic C is +0.05" in roll
+    assert lateral.startswith("D3's E is -") and "[sources.posture.channels.lateral]" in lateral
+    assert "largest peaks of |D| is negative" in leeward and "leeward_side = 'left' in run.toml" in leeward
+    # the campaign pools no run whose C or E has a sign no vehicle has
+    from fieldtest.stages.campaign import aggregate
+
+    doc = aggregate(tmp_path / "out", ["OK", "ROLL", "LATERAL", "LEEWARD"])
+    assert doc["pooled"]["D3"]["runs"] == ["OK", "LEEWARD"]
+    assert doc["excluded_from_pooling"]["ROLL"].startswith("D3's C below zero, which no vehicle has")
+    assert doc["excluded_from_pooling"]["LATERAL"].startswith("D3's E below zero")

@@ -18,6 +18,7 @@ from fieldtest.core.sync import on_true_time
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.store import write_json
 from fieldtest.stages.filter import FILTERED
+from fieldtest.stages.fit import below_zero
 
 CAMPAIGN_FILE = "campaign.json"
 COEFFICIENTS_FILE = "coefficients.json"
@@ -47,7 +48,8 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     that fitted it (:func:`fieldtest.core.pooling.pool`). When any run's clocks were fixed
     by a sync pulse, or by start stamps on a common time good to 1 ms, only such runs are
     pooled: signal-based sync absorbs the lead of D over the posture and biases C and E
-    (docs/model.md). Runs agree when Cochran's Q finds no
+    (docs/model.md). A run whose D3 has C or E below zero (a posture channel's sign the other
+    way round, which the fit warns of) is not pooled. Runs agree when Cochran's Q finds no
     difference in the slopes (C, E, H, I); j is not tested, since it carries each run's
     posture zero offsets. The prediction interval of
     coefficients.json is the 2.5–97.5 % range of the residuals that the pooled D3 leaves on
@@ -60,11 +62,16 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
             results[run_id] = json.loads(path.read_text(encoding="utf-8"))
     rows = [_row(r) for r in results.values()]
     fitted = [r for r in results.values() if r["status"] == "ok" and r.get("fits")]
+    # a run whose C or E is below zero, which no vehicle has, has a posture channel the other way round
+    signs = {r["run_id"]: below_zero(r["fits"]["D3"]) for r in fitted if "D3" in r["fits"]}
+    excluded = {run: f"D3's {' and '.join(k[0] for k in keys)} below zero, which no vehicle has: a posture channel's "
+                     "sign looks the other way round (see the run's warning)" for run, keys in signs.items() if keys}
+    fitted = [r for r in fitted if r["run_id"] not in excluded]
     true_time = [r for r in fitted if on_true_time((r.get("sync") or {}).get("method"),
                                                     (r.get("sync") or {}).get("offset_se_s"))]
     ok = true_time or fitted
-    excluded = {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (a pulse, "
-                             "or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
+    excluded |= {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (a pulse, "
+                              "or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
         runs = [r for r in ok if name in r["fits"]]

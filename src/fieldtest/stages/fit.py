@@ -21,7 +21,7 @@ from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED, CLOCK
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
 
-NAME, VERSION = "fit", 4
+NAME, VERSION = "fit", 5
 PREDICTED = "predicted.parquet"
 
 #: Why fieldtest decimates before fitting, stated where the number is made.
@@ -217,6 +217,42 @@ def _collect(reader: TableReader, position: TableReader | None, params: FitParam
     return collected
 
 
+#: Each posture coefficient of D3: its letter, its regressor, its unit and what the car body does.
+_SIGNED = {"C_per_deg": ("C", "roll", "/deg", "rolls"), "E_per_m": ("E", "lateral", "/m", "moves")}
+
+
+def below_zero(d3: dict) -> list[str]:
+    """D3's posture coefficients (``C_per_deg``, ``E_per_m``) whose interval lies wholly below zero."""
+    return [key for key in _SIGNED if d3["ci95"][key][1] < 0]
+
+
+def sign_warnings(d3: dict, peaks: list[dict], analytic: dict | None, leeward_side: str) -> list[str]:
+    """Warnings for a posture channel whose sign looks the other way round, or a leeward side that does.
+
+    A car body that rolls or moves towards the leeward side loads the leeward wheel, so C and E
+    are positive on every vehicle (as the analytic ones are): an interval wholly below zero
+    says that the channel's sign convention is not fieldtest's. A wrong ``leeward_side`` turns
+    D, roll and lateral together, which leaves C and E as they are but makes the crosswind's
+    peaks of D negative.
+    """
+    out = []
+    for key in below_zero(d3):
+        coef, signal, unit, verb = _SIGNED[key]
+        lo, hi = d3["ci95"][key]
+        vehicle = f"; the vehicle's analytic {coef} is {analytic[key]:+.4g} {unit}" if analytic else ""
+        out.append(f"D3's {coef} is {d3[key]:.4g} {unit}, and its interval [{lo:.4g}, {hi:.4g}] lies below zero, "
+                   f"where a car body that {verb} towards the leeward side raises D ({coef} > 0 on every "
+                   f"vehicle{vehicle}). Is {signal}'s sign the other way round? fieldtest's {signal} is positive "
+                   f"when the car body {verb} to the right, looking in the direction of travel: scale = -1 in "
+                   f"[sources.posture.channels.{signal}] turns it")
+    if len(peaks) >= 2 and all(p["D"] < 0 for p in peaks):
+        other = "left" if leeward_side == "right" else "right"
+        out.append(f"each of the {len(peaks)} largest peaks of |D| is negative: there the {other} wheel carries more "
+                   f"of the load, not the leeward one, so the crosswind seems to blow towards the {other}. Is "
+                   f"leeward_side = {leeward_side!r} in run.toml right?")
+    return out
+
+
 def run(ctx: RunContext, params: FitParams) -> StageOutput:
     reader = TableReader(ctx.store.path("filter", FILTERED))
     aligned = TableReader(ctx.store.path("sync", ALIGNED))
@@ -285,6 +321,8 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         out.results["analytic"] = None
     else:
         out.results["analytic"] = closed_form(vehicle).to_dict()
+    out.warnings.extend(sign_warnings(out.results["fits"]["D3"], peaks, out.results["analytic"],
+                                      ctx.config.leeward_side))
     out.results["quality"] = {"fit_decimation": step, "fit_note": DECIMATION_NOTE}
     meta = {"units": {TIME_COLUMN: "s", "valid": "bool", "D": "1", **{k: "1" for k in fits}},
             "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
