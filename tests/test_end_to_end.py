@@ -87,7 +87,9 @@ def test_leeward_left_run_is_in_the_leeward_frame(campaign):
 
 
 def _sign_warnings(results: dict) -> list[str]:
-    return [w for w in results["warnings"] if "lies below zero" in w or "leeward_side =" in w]
+    """The fit's warnings of a posture channel's sign or unit, or of the leeward side, that look wrong."""
+    return [w for w in results["warnings"] if any(m in w for m in ("lies below zero", "leeward_side =",
+                                                                    "times the vehicle's analytic"))]
 
 
 def test_the_simulated_campaign_draws_no_sign_warning(campaign):
@@ -98,8 +100,9 @@ def test_the_simulated_campaign_draws_no_sign_warning(campaign):
 
 def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_path):
     """A camera whose roll (or lateral) is positive to the left gives C < 0 (or E < 0), which no vehicle has;
-    a wrong leeward_side turns D, roll and lateral together, so C and E stay but the peaks of D go negative.
-    Before, each ran through with no word; the analytic section showed the opposite sign at most."""
+    a wrong leeward_side turns D, roll and lateral together, so C and E stay but the peaks of D go negative;
+    a roll logged in rad and a lateral in m, both declared as the sample's deg and mm, give C and E 57 and
+    1000 times too large. Before, each ran through with no word; the analytic section showed them at most."""
     from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.runner.simulate import simulate_to
     from fieldtest.sim.scenario import Scenario
@@ -108,13 +111,14 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
     base = simulate_to(Scenario(run_id="OK", case="A", duration_s=60.0, seed=5,
                                 artefacts={"pulse": True, "posture_offset_s": 2.0}), tmp_path / "raw", fmt="csv")
     toml = (base / "run.toml").read_text()
-    def turned(column: str, unit: str) -> str:
+    def scaled(text: str, column: str, unit: str, scale: float) -> str:
         channel = f'column = "{column}"\nunit = "{unit}"'
-        return toml.replace(channel, f"{channel}\nscale = -1.0")
+        return text.replace(channel, f"{channel}\nscale = {scale!r}")
 
     edits = {
-        "ROLL": turned("roll_deg", "deg"),
-        "LATERAL": turned("lateral_mm", "mm"),
+        "ROLL": scaled(toml, "roll_deg", "deg", -1.0),
+        "LATERAL": scaled(toml, "lateral_mm", "mm", -1.0),
+        "UNITS": scaled(scaled(toml, "roll_deg", "deg", np.pi / 180), "lateral_mm", "mm", 1e-3),
         "LEEWARD": toml.replace('leeward_side = "right"', 'leeward_side = "left"'),
     }
     for run_id, text in edits.items():
@@ -132,6 +136,10 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
     assert "the vehicle's analytic C is +0.05" in roll
     assert lateral.startswith("D3's E is -") and "[sources.posture.channels.lateral]" in lateral
     assert "largest peaks of |D| is negative" in leeward and "leeward_side = 'left' in run.toml" in leeward
+    roll_unit, lateral_unit = got["UNITS"]
+    assert "close to the 57.3 times that a roll logged in rad but declared in deg gives" in roll_unit
+    assert "[sources.posture.channels.roll]" in roll_unit
+    assert "close to the 1000 times that a lateral logged in m but declared in mm gives" in lateral_unit
     # the campaign pools no run whose C or E has a sign no vehicle has
     from fieldtest.stages.campaign import aggregate
 
@@ -139,3 +147,26 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
     assert doc["pooled"]["D3"]["runs"] == ["OK", "LEEWARD"]
     assert doc["excluded_from_pooling"]["ROLL"].startswith("D3's C below zero, which no vehicle has")
     assert doc["excluded_from_pooling"]["LATERAL"].startswith("D3's E below zero")
+
+
+def test_plausibility_warnings_hold_back_where_the_data_do_not_decide():
+    """An interval that reaches zero, a ratio to the analytic value within 5 times, no vehicle file, and peaks
+    of both signs (or one alone) draw no warning; just past each bound, each does."""
+    from fieldtest.stages.fit import plausibility_warnings
+
+    def d3(C, E, half=0.01):
+        return {"C_per_deg": C, "E_per_m": E,
+                "ci95": {"C_per_deg": [C - half, C + half], "E_per_m": [E - half, E + half]}}
+
+    analytic = {"C_per_deg": 0.05, "E_per_m": 4.0}
+    peaks = [{"D": 0.8}, {"D": -0.7}]
+    assert plausibility_warnings(d3(-0.005, 4.0), peaks, analytic, "right") == []  # C's interval reaches zero
+    assert plausibility_warnings(d3(0.249, 0.81), peaks, analytic, "right") == []  # 4.98 and 1/4.94 times
+    assert plausibility_warnings(d3(3.0, 4000.0), peaks, None, "right") == []  # no vehicle: no scale to judge by
+    assert plausibility_warnings(d3(0.05, 4.0), [{"D": -0.8}], analytic, "right") == []  # one peak decides nothing
+    (c,) = plausibility_warnings(d3(0.251, 4.0), peaks, analytic, "right")
+    assert c.startswith("D3's C is 0.251 /deg, 5.02 times the vehicle's analytic") and "close to" not in c
+    (e,) = plausibility_warnings(d3(0.05, 0.79), peaks, analytic, "right")
+    assert e.startswith("D3's E is 0.79 /m, 0.198 times")
+    (lee,) = plausibility_warnings(d3(0.05, 4.0), [{"D": -0.8}, {"D": -0.1}], analytic, "left")
+    assert "the right wheel carries more of the load" in lee

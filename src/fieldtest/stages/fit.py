@@ -219,6 +219,17 @@ def _collect(reader: TableReader, position: TableReader | None, params: FitParam
 
 #: Each posture coefficient of D3: its letter, its regressor, its unit and what the car body does.
 _SIGNED = {"C_per_deg": ("C", "roll", "/deg", "rolls"), "E_per_m": ("E", "lateral", "/m", "moves")}
+#: How far a fitted C or E may be from the analytic one before the fit asks about units: the
+#: analytic model and the absorbed lead of cross-correlation move them by tens of per cent.
+ANALYTIC_FACTOR = 5.0
+#: Unit mix-ups that scale a posture coefficient by a known factor: (factor, what gives it).
+_UNIT_SLIPS = {
+    "C_per_deg": ((180 / np.pi, "a roll logged in rad but declared in deg"),
+                  (np.pi / 180, "a roll logged in deg but declared in rad"),
+                  (1000 * np.pi / 180, "a roll logged in mrad but declared in deg")),
+    "E_per_m": ((1000.0, "a lateral logged in m but declared in mm"), (100.0, "one logged in m but declared in cm"),
+                (10.0, "one logged in cm but declared in mm"), (1e-3, "one logged in mm but declared in m")),
+}
 
 
 def below_zero(d3: dict) -> list[str]:
@@ -226,17 +237,20 @@ def below_zero(d3: dict) -> list[str]:
     return [key for key in _SIGNED if d3["ci95"][key][1] < 0]
 
 
-def sign_warnings(d3: dict, peaks: list[dict], analytic: dict | None, leeward_side: str) -> list[str]:
-    """Warnings for a posture channel whose sign looks the other way round, or a leeward side that does.
+def plausibility_warnings(d3: dict, peaks: list[dict], analytic: dict | None, leeward_side: str) -> list[str]:
+    """Warnings for a posture channel whose sign or unit looks wrong, or a leeward side that does.
 
     A car body that rolls or moves towards the leeward side loads the leeward wheel, so C and E
     are positive on every vehicle (as the analytic ones are): an interval wholly below zero
-    says that the channel's sign convention is not fieldtest's. A wrong ``leeward_side`` turns
-    D, roll and lateral together, which leaves C and E as they are but makes the crosswind's
-    peaks of D negative.
+    says that the channel's sign convention is not fieldtest's. A C or E more than
+    :data:`ANALYTIC_FACTOR` times from the analytic one points at the channel's unit (a roll in
+    rad declared in deg gives 57.3 times) or at the vehicle file. A wrong ``leeward_side``
+    turns D, roll and lateral together, which leaves C and E as they are but makes the
+    crosswind's peaks of D negative.
     """
     out = []
-    for key in below_zero(d3):
+    negative = below_zero(d3)
+    for key in negative:
         coef, signal, unit, verb = _SIGNED[key]
         lo, hi = d3["ci95"][key]
         vehicle = f"; the vehicle's analytic {coef} is {analytic[key]:+.4g} {unit}" if analytic else ""
@@ -245,6 +259,16 @@ def sign_warnings(d3: dict, peaks: list[dict], analytic: dict | None, leeward_si
                    f"vehicle{vehicle}). Is {signal}'s sign the other way round? fieldtest's {signal} is positive "
                    f"when the car body {verb} to the right, looking in the direction of travel: scale = -1 in "
                    f"[sources.posture.channels.{signal}] turns it")
+    for key in (k for k in _SIGNED if analytic and k not in negative and analytic[k] > 0 and d3[k] > 0):
+        coef, signal, unit, _ = _SIGNED[key]
+        ratio = d3[key] / analytic[key]
+        if 1 / ANALYTIC_FACTOR <= ratio <= ANALYTIC_FACTOR:
+            continue
+        slip = min(_UNIT_SLIPS[key], key=lambda s: abs(np.log(ratio / s[0])))
+        like = f", close to the {slip[0]:.4g} times that {slip[1]} gives" if abs(np.log(ratio / slip[0])) < 0.5 else ""
+        out.append(f"D3's {coef} is {d3[key]:.4g} {unit}, {ratio:.3g} times the vehicle's analytic {analytic[key]:.4g} "
+                   f"{unit}{like}. Is {signal}'s unit right (unit in [sources.posture.channels.{signal}]), and is the "
+                   "vehicle file this vehicle's?")
     if len(peaks) >= 2 and all(p["D"] < 0 for p in peaks):
         other = "left" if leeward_side == "right" else "right"
         out.append(f"each of the {len(peaks)} largest peaks of |D| is negative: there the {other} wheel carries more "
@@ -321,8 +345,8 @@ def run(ctx: RunContext, params: FitParams) -> StageOutput:
         out.results["analytic"] = None
     else:
         out.results["analytic"] = closed_form(vehicle).to_dict()
-    out.warnings.extend(sign_warnings(out.results["fits"]["D3"], peaks, out.results["analytic"],
-                                      ctx.config.leeward_side))
+    out.warnings.extend(plausibility_warnings(out.results["fits"]["D3"], peaks, out.results["analytic"],
+                                              ctx.config.leeward_side))
     out.results["quality"] = {"fit_decimation": step, "fit_note": DECIMATION_NOTE}
     meta = {"units": {TIME_COLUMN: "s", "valid": "bool", "D": "1", **{k: "1" for k in fits}},
             "provenance": {"stage": NAME, "stage_version": VERSION, "params": params.model_dump()}}
