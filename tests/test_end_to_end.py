@@ -88,7 +88,7 @@ def test_leeward_left_run_is_in_the_leeward_frame(campaign):
 
 def _sign_warnings(results: dict) -> list[str]:
     """The fit's warnings of a posture channel's sign or unit, or of the leeward side, that look wrong."""
-    return [w for w in results["warnings"] if any(m in w for m in ("lies below zero", "leeward_side =",
+    return [w for w in results["warnings"] if any(m in w for m in ("lies below zero", "leeward_side =", "sign looks",
                                                                     "times the vehicle's analytic"))]
 
 
@@ -102,7 +102,8 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
     """A camera whose roll (or lateral) is positive to the left gives C < 0 (or E < 0), which no vehicle has;
     a wrong leeward_side turns D, roll and lateral together, so C and E stay but the peaks of D go negative;
     a roll logged in rad and a lateral in m, both declared as the sample's deg and mm, give C and E 57 and
-    1000 times too large. Before, each ran through with no word; the analytic section showed them at most."""
+    1000 times too large; the two wheels' columns swapped turn C, E and the peaks together. Before, each ran
+    through with no word; the analytic section showed them at most."""
     from fieldtest.runner.campaign_runs import process_campaign
     from fieldtest.runner.simulate import simulate_to
     from fieldtest.sim.scenario import Scenario
@@ -120,6 +121,8 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
         "LATERAL": scaled(toml, "lateral_mm", "mm", -1.0),
         "UNITS": scaled(scaled(toml, "roll_deg", "deg", np.pi / 180), "lateral_mm", "mm", 1e-3),
         "LEEWARD": toml.replace('leeward_side = "right"', 'leeward_side = "left"'),
+        "WHEELS": toml.replace('column = "P_right_kN"', 'column = "P_TMP"').replace(
+            'column = "P_left_kN"', 'column = "P_right_kN"').replace('column = "P_TMP"', 'column = "P_left_kN"'),
     }
     for run_id, text in edits.items():
         assert text != toml, run_id
@@ -136,6 +139,8 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
     assert "the vehicle's analytic C is +0.05" in roll
     assert lateral.startswith("D3's E is -") and "[sources.posture.channels.lateral]" in lateral
     assert "largest peaks of |D| is negative" in leeward and "leeward_side = 'left' in run.toml" in leeward
+    (wheels,) = got["WHEELS"]  # D's sign turned: C, E and the peaks all negative, one warning naming the wheels
+    assert "D's sign looks the other way round" in wheels and "[sources.wheelset.channels.P_left]" in wheels
     roll_unit, lateral_unit = got["UNITS"]
     assert "close to the 57.3 times that a roll logged in rad but declared in deg gives" in roll_unit
     assert "[sources.posture.channels.roll]" in roll_unit
@@ -152,7 +157,7 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
 def test_plausibility_warnings_hold_back_where_the_data_do_not_decide():
     """An interval that reaches zero, a ratio to the analytic value within 5 times, no vehicle file, and peaks
     of both signs (or one alone) draw no warning; just past each bound, each does."""
-    from fieldtest.stages.fit import plausibility_warnings
+    from fieldtest.stages.fit_checks import plausibility_warnings
 
     def d3(C, E, half=0.01):
         return {"C_per_deg": C, "E_per_m": E,
@@ -170,3 +175,6 @@ def test_plausibility_warnings_hold_back_where_the_data_do_not_decide():
     assert e.startswith("D3's E is 0.79 /m, 0.198 times")
     (lee,) = plausibility_warnings(d3(0.05, 4.0), [{"D": -0.8}, {"D": -0.1}], analytic, "left")
     assert "the right wheel carries more of the load" in lee
+    # C and E both below zero with positive peaks: both posture channels turned (a camera facing backwards)
+    c, e = plausibility_warnings(d3(-0.05, -4.0), [{"D": 0.8}, {"D": 0.7}], analytic, "right")
+    assert "[sources.posture.channels.roll]" in c and "[sources.posture.channels.lateral]" in e

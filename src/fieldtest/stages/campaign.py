@@ -18,7 +18,7 @@ from fieldtest.core.sync import on_true_time
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.store import write_json
 from fieldtest.stages.filter import FILTERED
-from fieldtest.stages.fit import below_zero
+from fieldtest.stages.fit_checks import below_zero
 
 CAMPAIGN_FILE = "campaign.json"
 COEFFICIENTS_FILE = "coefficients.json"

@@ -17,6 +17,7 @@ from fieldtest.io.store import read_json
 from fieldtest.report.document import short_time
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.filter import FILTERED
+from fieldtest.stages.fit_checks import plausibility_warnings
 from fieldtest.stages.params import FitParams
 from fieldtest.stages.sync import ALIGNED, CLOCK
 from fieldtest.stages.vehicle import NO_VEHICLE, run_vehicle
@@ -215,66 +216,6 @@ def _collect(reader: TableReader, position: TableReader | None, params: FitParam
         pos = position.read(["position_m"], lo, hi)["position_m"] if position is not None else None
         collected.add(lo, a, b, cols, pos)
     return collected
-
-
-#: Each posture coefficient of D3: its letter, its regressor, its unit and what the car body does.
-_SIGNED = {"C_per_deg": ("C", "roll", "/deg", "rolls"), "E_per_m": ("E", "lateral", "/m", "moves")}
-#: How far a fitted C or E may be from the analytic one before the fit asks about units: the
-#: analytic model and the absorbed lead of cross-correlation move them by tens of per cent.
-ANALYTIC_FACTOR = 5.0
-#: Unit mix-ups that scale a posture coefficient by a known factor: (factor, what gives it).
-_UNIT_SLIPS = {
-    "C_per_deg": ((180 / np.pi, "a roll logged in rad but declared in deg"),
-                  (np.pi / 180, "a roll logged in deg but declared in rad"),
-                  (1000 * np.pi / 180, "a roll logged in mrad but declared in deg")),
-    "E_per_m": ((1000.0, "a lateral logged in m but declared in mm"), (100.0, "one logged in m but declared in cm"),
-                (10.0, "one logged in cm but declared in mm"), (1e-3, "one logged in mm but declared in m")),
-}
-
-
-def below_zero(d3: dict) -> list[str]:
-    """D3's posture coefficients (``C_per_deg``, ``E_per_m``) whose interval lies wholly below zero."""
-    return [key for key in _SIGNED if d3["ci95"][key][1] < 0]
-
-
-def plausibility_warnings(d3: dict, peaks: list[dict], analytic: dict | None, leeward_side: str) -> list[str]:
-    """Warnings for a posture channel whose sign or unit looks wrong, or a leeward side that does.
-
-    A car body that rolls or moves towards the leeward side loads the leeward wheel, so C and E
-    are positive on every vehicle (as the analytic ones are): an interval wholly below zero
-    says that the channel's sign convention is not fieldtest's. A C or E more than
-    :data:`ANALYTIC_FACTOR` times from the analytic one points at the channel's unit (a roll in
-    rad declared in deg gives 57.3 times) or at the vehicle file. A wrong ``leeward_side``
-    turns D, roll and lateral together, which leaves C and E as they are but makes the
-    crosswind's peaks of D negative.
-    """
-    out = []
-    negative = below_zero(d3)
-    for key in negative:
-        coef, signal, unit, verb = _SIGNED[key]
-        lo, hi = d3["ci95"][key]
-        vehicle = f"; the vehicle's analytic {coef} is {analytic[key]:+.4g} {unit}" if analytic else ""
-        out.append(f"D3's {coef} is {d3[key]:.4g} {unit}, and its interval [{lo:.4g}, {hi:.4g}] lies below zero, "
-                   f"where a car body that {verb} towards the leeward side raises D ({coef} > 0 on every "
-                   f"vehicle{vehicle}). Is {signal}'s sign the other way round? fieldtest's {signal} is positive "
-                   f"when the car body {verb} to the right, looking in the direction of travel: scale = -1 in "
-                   f"[sources.posture.channels.{signal}] turns it")
-    for key in (k for k in _SIGNED if analytic and k not in negative and analytic[k] > 0 and d3[k] > 0):
-        coef, signal, unit, _ = _SIGNED[key]
-        ratio = d3[key] / analytic[key]
-        if 1 / ANALYTIC_FACTOR <= ratio <= ANALYTIC_FACTOR:
-            continue
-        slip = min(_UNIT_SLIPS[key], key=lambda s: abs(np.log(ratio / s[0])))
-        like = f", close to the {slip[0]:.4g} times that {slip[1]} gives" if abs(np.log(ratio / slip[0])) < 0.5 else ""
-        out.append(f"D3's {coef} is {d3[key]:.4g} {unit}, {ratio:.3g} times the vehicle's analytic {analytic[key]:.4g} "
-                   f"{unit}{like}. Is {signal}'s unit right (unit in [sources.posture.channels.{signal}]), and is the "
-                   "vehicle file this vehicle's?")
-    if len(peaks) >= 2 and all(p["D"] < 0 for p in peaks):
-        other = "left" if leeward_side == "right" else "right"
-        out.append(f"each of the {len(peaks)} largest peaks of |D| is negative: there the {other} wheel carries more "
-                   f"of the load, not the leeward one, so the crosswind seems to blow towards the {other}. Is "
-                   f"leeward_side = {leeward_side!r} in run.toml right?")
-    return out
 
 
 def run(ctx: RunContext, params: FitParams) -> StageOutput:
