@@ -321,3 +321,23 @@ def test_files_the_draft_does_not_use_are_named(tmp_path):
             in text)
     assert "# skipped d_gps.csv: maps only to position, speed, neither wheel forces (P) nor posture" in text
     assert any(t.startswith("[sources.wheelset]: no file with wheel forces") for t in todo), todo
+
+
+def test_one_file_with_both_logs_drafts_both_sources_on_it(tmp_path):
+    """One DAQ's file with the wheel forces and the posture. Before: drafted as a wheelset log alone, and then
+    'holds no file with a posture log'."""
+    run = tmp_path / "R"
+    run.mkdir()
+    rng = np.random.default_rng(1)
+    loads = 60 + rng.standard_normal((2, T.size))
+    (run / "daq.csv").write_text("\n".join(["time_s,P_left_kN,P_right_kN,roll_deg,lateral_mm,speed_kmh",
+                                            *(f"{t:.6f},{a:.6f},{b:.6f},{r:.9f},{y * 1000:.9f},250.0"
+                                              for t, a, b, r, y in zip(T, *loads, ROLL, LAT))]) + "\n")
+    text, todo, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert text.count('file = "daq.csv"') == 2 and "one acquisition system, one clock" in text
+    assert "[sources.wheelset.channels.speed]" in text and "[sources.posture.channels.speed]" not in text
+    assert "not mapped" not in text
+    _check_posture(tables)
+    np.testing.assert_allclose(tables["wheelset"][0]["P_left_N"], loads[0] * 1e3, atol=1e-3)  # 6 decimals of kN
+    assert not any(t.startswith("[sources.wheelset]") for t in todo)

@@ -263,4 +263,57 @@ def test_the_campaign_pools_runs_on_true_time_and_leaves_cross_correlated_ones_o
     doc = aggregate(out, ["HAND", "PTP", "XC"])
     assert doc["pooled"]["D3"]["runs"] == ["PTP"]
     assert set(doc["excluded_from_pooling"]) == {"HAND", "XC"}
-    assert "runs on true time (a pulse, or start stamps good to 1 ms) are pooled" in doc["excluded_from_pooling"]["XC"]
+    why = doc["excluded_from_pooling"]["XC"]
+    assert "runs on true time (one clock, a pulse, or start stamps good to 1 ms) are pooled" in why
+
+
+def test_one_acquisition_system_that_logs_both_is_one_clock(tmp_path):
+    """A DAQ that records the wheel forces and the posture in one file has one clock. Before, sync treated its
+    two sources as two clocks: it warned that a start stamp was missing and aligned them by cross-correlation,
+    which found a lead of D as an offset and moved C by about a quarter. Now `auto` takes the one clock: offset
+    0, no clock error, the lead of D measured, and C and E as the clean signals give them."""
+    import json
+    import shutil
+
+    import polars as pl
+
+    from fieldtest.runner.simulate import simulate_to
+    from fieldtest.sim.scenario import Scenario
+
+    sim = simulate_to(Scenario(run_id="ONE", case="field", duration_s=180.0, seed=21,
+                               artefacts={"posture_offset_s": 0.0, "posture_drift_ppm": 0.0, "start_error_s": 0.0}),
+                      tmp_path / "sim", fmt="csv")
+    truth = json.loads((tmp_path / "sim" / "truth" / "ONE.json").read_text())
+    w, p = pl.read_csv(sim / "wheelset.csv"), pl.read_csv(sim / "posture.csv")
+    n = min(w.height, p.height)
+    assert (w["time_s"][:n] == p["time_s"][:n]).all()  # the simulator's two logs on one clock, sample for sample
+    raw = tmp_path / "raw" / "ONE"
+    raw.mkdir(parents=True)
+    w[:n].hstack(p[:n].drop("time_s")).write_csv(raw / "daq.csv")
+    (raw / "run.toml").write_text((sim / "run.toml").read_text().replace('"wheelset.csv"', '"daq.csv"')
+                                  .replace('"posture.csv"', '"daq.csv"'))
+    results = {}
+    for method in ("auto", "xcorr"):
+        result = _run_with(raw.parent, tmp_path / method, f"sync.method={method}")
+        assert result.exit_code == 0, result.output
+        results[method] = json.loads((tmp_path / method / "ONE" / "results.json").read_text())
+    one, xcorr = results["auto"], results["xcorr"]
+    assert one["sync"] | {"physical_lag_s": None} == {"method": "shared", "offset_s": 0.0, "offset_se_s": 0.0,
+                                                       "offset_se_dof": None, "drift_ppm": 0.0, "quality": 1.0,
+                                                       "physical_lag_s": None}
+    assert not any("start stamp is missing" in w for w in one["warnings"])
+    assert one["sync"]["physical_lag_s"] == pytest.approx(truth["sync"]["physical_lag_s"]["roll_deg"], abs=0.01)
+    f, clean = one["fits"]["D3"], truth["fits_clean"]["D3"]
+    for key in ("C_per_deg", "E_per_m"):
+        assert f["ci95"][key][0] <= clean[key] <= f["ci95"][key][1], key
+        assert f["se_clock"][key] == 0.0
+    assert abs(f["C_per_deg"] / clean["C_per_deg"] - 1) < 0.05 < abs(xcorr["fits"]["D3"]["C_per_deg"]
+                                                                     / clean["C_per_deg"] - 1)
+    assert any("one acquisition system" in n for n in one["notes"])
+    # two files that one system wrote on one clock: `sync.method = "shared"` says so
+    shutil.copytree(sim, tmp_path / "two" / "ONE")
+    result = _run_with(tmp_path / "two", tmp_path / "shared", "sync.method=shared")
+    assert result.exit_code == 0, result.output
+    two = json.loads((tmp_path / "shared" / "ONE" / "results.json").read_text())
+    assert (two["sync"]["method"], two["sync"]["offset_s"]) == ("shared", 0.0)
+    assert two["sync"]["physical_lag_s"] == pytest.approx(one["sync"]["physical_lag_s"], abs=1e-3)

@@ -11,6 +11,9 @@ Three methods, best first (docs/signal.md):
    :mod:`fieldtest.core.xcorr`, with the physical lag of D that a pulse-synced run measures.
 3. ``start``: the start stamps alone, good to a second or two when the clocks were set by
    hand, and to far less when both systems share GPS or PTP time (``sync.start_se_s``).
+
+Ahead of all three, ``shared``: both logs come from one acquisition system (one file), so
+there is one clock, and nothing to estimate.
 """
 
 from __future__ import annotations
@@ -176,8 +179,8 @@ TRUE_TIME_SE_S = 1e-3
 
 
 def on_true_time(method: str | None, offset_se_s: float | None) -> bool:
-    """Whether a clock map puts both logs on one true time: a pulse, or start stamps within 1 ms."""
-    if method == "pulse":
+    """Whether a clock map puts both logs on one true time: one clock, a pulse, or start stamps within 1 ms."""
+    if method in ("shared", "pulse"):
         return True
     return method == "start" and offset_se_s is not None and offset_se_s <= TRUE_TIME_SE_S
 
@@ -208,3 +211,9 @@ def sync_by_start(coarse_offset_s: float | None, *, se_s: float = 1.0) -> ClockM
                     warnings=[f"clocks aligned by the start stamps alone, taken as good to {se_s:g} s "
                               "(sync.start_se_s: set it to what a common GPS or PTP time gives, when both systems "
                               "use one)"])
+
+
+def sync_shared(start_offset_s: float | None) -> ClockMap:
+    """One acquisition system's clock for both logs: the offset its own start stamps give (0 without them),
+    no drift, and no uncertainty."""
+    return ClockMap("shared", float(start_offset_s or 0.0), 0.0, 1.0, offset_se_s=0.0)

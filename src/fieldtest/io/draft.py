@@ -11,6 +11,7 @@ the user can know (the leeward side, the vehicle) are named there.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from fieldtest.core.signals import required_signals, signals_for
@@ -20,6 +21,9 @@ from fieldtest.io.draft_sniff import SourceDraft, sniff
 from fieldtest.io.runconfig import data_files
 
 __all__ = ["draft_run", "match_signal", "sniff"]
+
+#: The signals that make a file a source: wheel forces, a wheelset log; roll or lateral, a posture log.
+_ROLES = {"wheelset": {"P_left", "P_right"}, "posture": {"roll", "lateral"}}
 
 
 def draft_run(run_dir: Path) -> tuple[str, list[str]]:
@@ -50,18 +54,24 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
     sources: dict[str, SourceDraft] = {}
     for d in drafts:
         names = d.signals()
-        role = "wheelset" if {"P_left", "P_right"} & names else "posture" if {"roll", "lateral"} & names else None
-        if role is None:
+        roles = [role for role, needs in _ROLES.items() if needs & names]  # one DAQ's file may hold both logs
+        if not roles:
             skipped.append(f"{d.file}: maps only to {', '.join(sorted(names))}, neither wheel forces (P) nor posture "
                            "(roll, lateral)")
-        elif role in sources:
-            skipped.append(f"{d.file}: another {role} log; {sources[role].file} was taken. Swap them in run.toml "
-                           "if this is the one")
-        else:
-            allowed = signals_for(role)  # a posture file's speed channel is no posture signal
-            d.unmapped += [f"{g.column} ({g.signal}, not a {role} signal)" for g in d.channels if g.signal not in allowed]
-            d.channels = [g for g in d.channels if g.signal in allowed]
-            sources[role] = d
+            continue
+        # each channel goes to the first of the file's roles that has it: a posture file's speed is no posture
+        # signal, and a file with both logs gives its speed to the wheelset
+        owner = {g.column: next((r for r in roles if g.signal in signals_for(r)), None) for g in d.channels}
+        extra = [f"{g.column} ({g.signal}, not a {' or '.join(roles)} signal)" for g in d.channels
+                 if owner[g.column] is None]
+        for role in roles:
+            if role in sources:
+                skipped.append(f"{d.file}: another {role} log; {sources[role].file} was taken. Swap them in run.toml "
+                               "if this is the one")
+                continue
+            sources[role] = replace(d, channels=[g for g in d.channels if owner[g.column] == role],
+                                    unmapped=d.unmapped + extra, keys=dict(d.keys), notes=dict(d.notes))
+            extra = []  # named once, under the file's first source
     if "posture" not in sources:
         why = f" (skipped {'; '.join(skipped)})" if skipped else ""  # a file that could not be read says why
         raise IngestError(f"holds no file with a posture log (roll and lateral) that fieldtest can map{why}",
@@ -80,6 +90,10 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
     for role in ("wheelset", "posture"):
         if role in sources:
             lines += _source_lines(role, sources[role], todo)
+    if "wheelset" in sources and sources["wheelset"].file == sources["posture"].file:
+        at = lines.index("[sources.posture]")
+        lines[at:at] = ["# The posture is in the wheelset's file: one acquisition system, one clock, which sync",
+                        "# takes as it is (no offset to find)."]
     for s in skipped:
         lines.append(f"# skipped {s}")
     return "\n".join(lines).rstrip() + "\n", todo

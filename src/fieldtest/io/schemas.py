@@ -31,20 +31,22 @@ class RunError(_Doc):
 
 
 class Sync(_Doc):
-    method: Literal["pulse", "xcorr", "start"] = Field(
-        description="what fixed the clocks: a shared pulse, cross-correlation of D with posture, or the start stamps")
+    method: Literal["shared", "pulse", "xcorr", "start"] = Field(
+        description="what fixed the clocks: one acquisition system's own clock (shared), a sync pulse both "
+                    "recorded, cross-correlation of D with posture, or the start stamps")
     offset_s: Number = Field(description="s; t_wheelset = offset_s + (1 + drift_ppm·1e-6)·t_posture")
     offset_se_s: Number = Field(None, description="s; standard error of that map at the middle of what it rests on "
                                                   "(the matched pulse edges, or the correlation windows; for the "
-                                                  "start stamps, sync.start_se_s); null when too few correlation "
-                                                  "windows line up with D to measure it")
+                                                  "start stamps, sync.start_se_s; 0 on one clock); null when too few "
+                                                  "correlation windows line up with D to measure it")
     offset_se_dof: int | None = Field(None, description="degrees of freedom of offset_se_s (matched edges or "
                                                         "windows, less what their line or mean used)")
     drift_ppm: Number = Field(description="ppm; rate difference of the posture clock against the wheelset clock")
-    quality: Number = Field(description="1: pulse edges fitted exactly, a perfect correlation, or start stamps on a "
-                                        "common time far within 1 ms; 0: no confidence (start stamps set by hand: 0.1)")
-    physical_lag_s: Number = Field(None, description="s; on true time only (a pulse, or start stamps good to 1 ms): "
-                                                     "lag of D behind roll (negative: D leads)")
+    quality: Number = Field(description="1: one clock, pulse edges fitted exactly, a perfect correlation, or start "
+                                        "stamps on a common time far within 1 ms; 0: no confidence (start stamps set "
+                                        "by hand: 0.1)")
+    physical_lag_s: Number = Field(None, description="s; on true time only (one clock, a pulse, or start stamps "
+                                                     "good to 1 ms): lag of D behind roll (negative: D leads)")
 
 
 class SpectralPeak(_Doc):
@@ -110,7 +112,7 @@ class Fit(_Doc):
 
 
 class SyncEffect(_Doc):
-    """On a run on true time (a pulse, or start stamps good to 1 ms): what cross-correlation sync would have done."""
+    """On a run on true time (one clock, a pulse, or start stamps good to 1 ms): what cross-correlation would do."""
 
     lag_s: Number = Field(description="s; the measured lag of D behind the posture (negative: D leads)")
     C_per_deg_xcorr: Number = Field(description="1/deg; C refitted with the posture moved by that lag")

@@ -45,9 +45,9 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     """Write ``OUT/campaign.json`` and, when any run was fitted, ``OUT/coefficients.json``.
 
     The pooled coefficients of each model are the random-effects combination of the runs
-    that fitted it (:func:`fieldtest.core.pooling.pool`). When any run's clocks were fixed
-    by a sync pulse, or by start stamps on a common time good to 1 ms, only such runs are
-    pooled: signal-based sync absorbs the lead of D over the posture and biases C and E
+    that fitted it (:func:`fieldtest.core.pooling.pool`). When any run is on true time (one
+    acquisition system's clock, a sync pulse, or start stamps on a common time good to 1 ms),
+    only such runs are pooled: signal-based sync absorbs the lead of D over the posture and biases C and E
     (docs/model.md). A run whose D3 has C or E below zero (a posture channel's sign the other
     way round, which the fit warns of) is not pooled. Runs agree when Cochran's Q finds no
     difference in the slopes (C, E, H, I); j is not tested, since it carries each run's
@@ -70,8 +70,8 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     true_time = [r for r in fitted if on_true_time((r.get("sync") or {}).get("method"),
                                                     (r.get("sync") or {}).get("offset_se_s"))]
     ok = true_time or fitted
-    excluded |= {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (a pulse, "
-                              "or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
+    excluded |= {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (one clock, "
+                              "a pulse, or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
         runs = [r for r in ok if name in r["fits"]]

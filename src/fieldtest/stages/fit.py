@@ -137,7 +137,8 @@ CLOCK_DOMINATES = 1.0
 
 
 def _on_what(sync: dict) -> str:
-    return "with the pulse" if sync.get("method") == "pulse" else "on the start stamps' common time"
+    return {"pulse": "with the pulse", "shared": "on the one clock of the acquisition system that logged both"}.get(
+        sync.get("method"), "on the start stamps' common time")
 
 
 def clock_note(fit, sync: dict) -> tuple[str, bool]:
@@ -149,6 +150,8 @@ def clock_note(fit, sync: dict) -> tuple[str, bool]:
     moved = {k: 0.01 * fit.clock_sensitivity[k] / fit.coefficients[k] for k in ("C_per_deg", "E_per_m")}
     per_10ms = f"each 10 ms the clock is off moves C by {moved['C_per_deg']:+.1%} and E by {moved['E_per_m']:+.1%}"
     se = sync.get("offset_se_s")
+    if sync.get("method") == "shared":
+        return f"both logs are on one acquisition system's clock: the intervals hold no clock error; {per_10ms}", False
     if fit.se_clock is None or se is None:
         return (f"the clock offset's uncertainty is not measured (fewer than three correlation windows along the "
                 f"record line up with D): the intervals leave it out; {per_10ms}"), True

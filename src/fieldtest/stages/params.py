@@ -21,9 +21,10 @@ class IngestParams(_Section):
 
 
 class SyncParams(_Section):
-    method: Literal["auto", "pulse", "xcorr", "start"] = Field(
-        "auto", description="how the clocks are aligned: auto (the pulse, else cross-correlation, else the start "
-                            "stamps), or only the one named; start for systems that share GPS or PTP time")
+    method: Literal["auto", "shared", "pulse", "xcorr", "start"] = Field(
+        "auto", description="how the clocks are aligned: auto (one clock when both sources read one file, else the "
+                            "pulse, else cross-correlation, else the start stamps), or only the one named; start for "
+                            "systems that share GPS or PTP time, shared for two files one system wrote on one clock")
     start_se_s: float = Field(1.0, gt=0, description="standard error of the start stamps' offset (s): 1 for clocks set "
                                                      "by hand; what the common time source gives for GPS or PTP")
     grid_rate_hz: float = Field(260.0, gt=0, description="rate of the common grid on the wheelset clock")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
@@ -11,7 +12,7 @@ from fieldtest.core import indices
 from fieldtest.core.blocks import block_rows, median, spans
 from fieldtest.core.clean import grid_span
 from fieldtest.core.signals import TIME_COLUMN
-from fieldtest.core.sync import ClockMap, on_true_time, rising_edges, sync_by_pulse, sync_by_start
+from fieldtest.core.sync import ClockMap, on_true_time, rising_edges, sync_by_pulse, sync_by_start, sync_shared
 from fieldtest.core.xcorr import lag_from, lag_products, sync_by_xcorr
 from fieldtest.errors import StageError, SyncError
 from fieldtest.io.blocks import TableReader, TableWriter
@@ -22,7 +23,7 @@ from fieldtest.stages.blocked import Resampler, Source, despike, lowpassed_block
 from fieldtest.stages.params import SyncParams
 from fieldtest.stages.vehicle import run_vehicle
 
-NAME, VERSION = "sync", 5
+NAME, VERSION = "sync", 6
 ALIGNED = "aligned.parquet"
 #: The clock map, with the physical lag measured on the aligned table (fit reads it).
 CLOCK = "clock.json"
@@ -62,14 +63,23 @@ def _edges(src: Source, *, falling: bool = False) -> np.ndarray:
     return np.concatenate(found)
 
 
-def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side: str, params: SyncParams
-               ) -> ClockMap:
+def find_clock(w: Source, w_meta: dict, p: Source, p_meta: dict, *, leeward_side: str, params: SyncParams,
+               one_file: str | None = None) -> ClockMap:
     """The map from the posture clock to the wheelset clock: by the pulse, else cross-correlation, else stamps.
 
-    The pulse is found block by block. Cross-correlation reads the loads, roll and lateral of
-    the whole record (about 50 MB per hour of 260 Hz logs).
+    ``one_file`` names the file both sources read with the same time column: one acquisition
+    system, one clock, which ``auto`` takes as it is. The pulse is found block by block.
+    Cross-correlation reads the loads, roll and lateral of the whole record (about 50 MB per
+    hour of 260 Hz logs).
     """
     start_w, start_p = _start(w_meta), _start(p_meta)
+    if params.method == "shared" or (params.method == "auto" and one_file):
+        clock = sync_shared((start_p - start_w).total_seconds() if start_w and start_p else None)
+        clock.details = {"file": one_file} if one_file else {}
+        if params.method == "shared" and bool(start_w) != bool(start_p):
+            clock.warnings.append("sync.method = 'shared', but only one source has a start stamp: both logs are "
+                                  "taken to start together")
+        return clock
     warnings = []
     if start_w and start_p:
         coarse = (start_p - start_w).total_seconds()
@@ -172,7 +182,11 @@ def run(ctx: RunContext, params: SyncParams) -> StageOutput:
     block = block_rows(ctx.memory_mb, len(w_reader.columns) + len(p_reader.columns) + len(INDEX_UNITS) + 2)
     lee = ctx.config.leeward_side
     w_src = Source(w_reader, block=block)
-    clock = find_clock(w_src, w_meta, Source(p_reader, block=block), p_meta, leeward_side=lee, params=params)
+    w_spec, p_spec = ctx.config.sources["wheelset"], ctx.config.sources["posture"]
+    same = Path(w_spec.file) == Path(p_spec.file) and w_spec.time == p_spec.time
+    one_file = w_spec.file if same else None
+    clock = find_clock(w_src, w_meta, Source(p_reader, block=block), p_meta, leeward_side=lee, params=params,
+                       one_file=one_file)
     out = StageOutput(warnings=list(clock.warnings))
 
     fs = params.grid_rate_hz
