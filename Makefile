@@ -40,10 +40,11 @@ test: $(VENV)/.installed-test
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
 ## (notebook, CSV floor, PDF, --jobs 2 beside two --jobs 1 commands at once), every
 ## results.json number against the last commit that changed a number on purpose
-## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording), and ingest of every format
+## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording, which now names one
+## acquisition system's clock), and ingest of every format
 ## beside the commit before the readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
-NUMBERS_BASELINE ?= d9641de
+NUMBERS_BASELINE ?= 54664e8
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf --capacity
