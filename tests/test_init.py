@@ -341,3 +341,29 @@ def test_one_file_with_both_logs_drafts_both_sources_on_it(tmp_path):
     _check_posture(tables)
     np.testing.assert_allclose(tables["wheelset"][0]["P_left_N"], loads[0] * 1e3, atol=1e-3)  # 6 decimals of kN
     assert not any(t.startswith("[sources.wheelset]") for t in todo)
+
+
+def test_one_mdf4_logger_with_a_100_hz_imu_group_drafts_both_sources_at_their_rates(tmp_path):
+    """One logger: wheel loads in a 260 Hz group, the posture in a 100 Hz IMU group. The draft gives both
+    sources the one file, and the posture the IMU's rate, so ingest does not warn that it is off 260 Hz."""
+    from asammdf import MDF, Signal
+
+    run = tmp_path / "R"
+    run.mkdir()
+    t100, roll, lat = posture_signals(rate_hz=100.0)
+    rng = np.random.default_rng(2)
+    loads = 60 + rng.standard_normal((2, T.size))
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(loads[0], T, name="Radlast_L", unit="kN"), Signal(loads[1], T, name="Radlast_R", unit="kN")],
+               acq_name="Analog")
+    mdf.append([Signal(roll, t100, name="IMU_Roll", unit="deg"), Signal(lat * 1e3, t100, name="Laser_Lateral",
+                                                                       unit="mm")], acq_name="IMU")
+    mdf.save(run / "logger.mf4")
+    text, todo, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    assert text.count('file = "logger.mf4"') == 2
+    posture = text[text.index("[sources.posture]"):]
+    assert "nominal_rate_hz = 100  # CHECK" in posture and "nominal_rate_hz" not in text[:text.index(posture)]
+    assert not any("off the nominal" in w for w in outcome.warnings), outcome.warnings
+    np.testing.assert_allclose(tables["posture"][0]["roll_deg"], roll, rtol=1e-12)
+    np.testing.assert_allclose(tables["wheelset"][0]["P_left_N"], loads[0] * 1e3, rtol=1e-12)

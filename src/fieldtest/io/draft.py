@@ -69,8 +69,9 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
                 skipped.append(f"{d.file}: another {role} log; {sources[role].file} was taken. Swap them in run.toml "
                                "if this is the one")
                 continue
-            sources[role] = replace(d, channels=[g for g in d.channels if owner[g.column] == role],
-                                    unmapped=d.unmapped + extra, keys=dict(d.keys), notes=dict(d.notes))
+            mine = [g for g in d.channels if owner[g.column] == role]
+            sources[role] = replace(d, channels=mine, unmapped=d.unmapped + extra, keys=dict(d.keys),
+                                    notes=dict(d.notes), rate_hz=_base_rate(mine, role) or d.rate_hz)
             extra = []  # named once, under the file's first source
     if "posture" not in sources:
         why = f" (skipped {'; '.join(skipped)})" if skipped else ""  # a file that could not be read says why
@@ -97,6 +98,14 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
     for s in skipped:
         lines.append(f"# skipped {s}")
     return "\n".join(lines).rstrip() + "\n", todo
+
+
+def _base_rate(channels: list, role: str) -> float | None:
+    """The rate of the channel whose time base ingest reads the source on, its first required signal
+    (else its first channel), when a binary file gives each channel's own rate."""
+    required = required_signals(role)
+    first = next((g for g in channels if g.signal in required), channels[0] if channels else None)
+    return first.rate_hz if first is not None else None
 
 
 def _names(names: list[str], most: int = 6) -> str:

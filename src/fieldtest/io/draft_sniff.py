@@ -43,6 +43,7 @@ class Guess:
     group: str | None = None
     declared: bool = False  # the unit comes from the file (a units row, unit_string, an MDF4 unit)
     note: str | None = None  # why the guess needs checking, beyond its name
+    rate_hz: float | None = None  # its own rate, in a binary file whose groups run at their own rates
 
 
 @dataclass
@@ -257,6 +258,8 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
         groups = {g.name: {c.name: str(c.properties.get("unit_string", "") or "") for c in g.channels()}
                   for g in tdms.groups()}
         timing = {g.name: all("wf_increment" in c.properties for c in g.channels()) for g in tdms.groups()}
+        rates = {c.name: 1.0 / float(c.properties["wf_increment"]) for g in tdms.groups() for c in g.channels()
+                 if float(c.properties.get("wf_increment") or 0) > 0}
     scores = {name: sum(match_signal(c) is not None for c in chans) for name, chans in groups.items()}
     main = max(scores, key=scores.get)
     if len(groups) > 1:
@@ -268,7 +271,16 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
     for name, chans in groups.items():
         _map_names(out, [c for c in chans if c != out.keys.get("time")], chans,
                    group=None if name == main else name)
+    if timing[main]:
+        _channel_rates(out, rates)
     return out
+
+
+def _channel_rates(out: SourceDraft, rates: dict[str, float]) -> None:
+    """Each mapped channel's own rate (the draft takes a source's from the channel whose time base ingest
+    reads it on)."""
+    for guess in out.channels:
+        guess.rate_hz = rates.get(guess.column)
 
 
 def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
@@ -277,14 +289,19 @@ def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
 
     out = SourceDraft(file=path.relative_to(run_dir).as_posix(), format="mdf4")
     with mdf4.opened(path) as mdf:  # an unfinalized file's copy goes to a folder removed even when the read fails
-        units, groups = {}, {}
+        units, groups, rates = {}, {}, {}
         for g, group in enumerate(mdf.groups):
             label = getattr(group.channel_group, "acq_name", "") or str(g)
+            rate = None
             for ch in group.channels:
                 if ch.name and ch.channel_type != 2:  # 2: the master (time) channel
                     units.setdefault(ch.name, ch.unit or "")
                     groups.setdefault(ch.name, []).append(label)
+                    if ch.name not in rates:  # the group's rate from its first records, as ingest measures it
+                        rate = rate or _measured_rate(list(mdf.get_master(g, record_count=2000)))
+                        rates[ch.name] = rate
     _map_names(out, list(units), units)
+    _channel_rates(out, rates)
     for guess in out.channels:
         if len(groups[guess.column]) > 1:
             guess.group = groups[guess.column][0]
