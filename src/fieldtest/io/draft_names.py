@@ -92,7 +92,7 @@ def _force_names(name: str) -> tuple[str, str | None, str | None] | None:
     if not tokens or tokens[0] not in ("p", "q", "y"):
         return None
     side = next((s for s, words in _SIDE.items() if any(t in words for t in tokens[1:])), None)
-    return tokens[0], side, UNIT_KINDS.get(unit) if unit else None
+    return tokens[0], side, UNIT_KINDS.get(unit or "")
 
 
 def en14363_names(names: list[str], units: dict[str, str | None] | None = None) -> bool:

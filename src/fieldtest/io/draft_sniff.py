@@ -258,8 +258,8 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
         groups = {g.name: {c.name: str(c.properties.get("unit_string", "") or "") for c in g.channels()}
                   for g in tdms.groups()}
         timing = {g.name: all("wf_increment" in c.properties for c in g.channels()) for g in tdms.groups()}
-        rates = {c.name: 1.0 / float(c.properties["wf_increment"]) for g in tdms.groups() for c in g.channels()
-                 if float(c.properties.get("wf_increment") or 0) > 0}
+        rates = {(g.name, c.name): 1.0 / float(c.properties["wf_increment"]) for g in tdms.groups()
+                 for c in g.channels() if float(c.properties.get("wf_increment") or 0) > 0}
     scores = {name: sum(match_signal(c) is not None for c in chans) for name, chans in groups.items()}
     main = max(scores, key=scores.get)
     if len(groups) > 1:
@@ -271,16 +271,10 @@ def draft_tdms(path: Path, run_dir: Path) -> SourceDraft:
     for name, chans in groups.items():
         _map_names(out, [c for c in chans if c != out.keys.get("time")], chans,
                    group=None if name == main else name)
-    if timing[main]:
-        _channel_rates(out, rates)
+    if timing[main]:  # each channel's own rate: the draft takes a source's from the one ingest reads it on
+        for guess in out.channels:
+            guess.rate_hz = rates.get((guess.group or main, guess.column))
     return out
-
-
-def _channel_rates(out: SourceDraft, rates: dict[str, float]) -> None:
-    """Each mapped channel's own rate (the draft takes a source's from the channel whose time base ingest
-    reads it on)."""
-    for guess in out.channels:
-        guess.rate_hz = rates.get(guess.column)
 
 
 def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
@@ -301,8 +295,8 @@ def draft_mdf4(path: Path, run_dir: Path) -> SourceDraft:
                         rate = rate or _measured_rate(list(mdf.get_master(g, record_count=2000)))
                         rates[ch.name] = rate
     _map_names(out, list(units), units)
-    _channel_rates(out, rates)
     for guess in out.channels:
+        guess.rate_hz = rates[guess.column]  # its first group's, as its group below
         if len(groups[guess.column]) > 1:
             guess.group = groups[guess.column][0]
             guess.sure = False

@@ -47,9 +47,10 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     The pooled coefficients of each model are the random-effects combination of the runs
     that fitted it (:func:`fieldtest.core.pooling.pool`). When any run is on true time (one
     acquisition system's clock, a sync pulse, or start stamps on a common time good to 1 ms),
-    only such runs are pooled: signal-based sync absorbs the lead of D over the posture and biases C and E
-    (docs/model.md). A run whose D3 has C or E below zero (a posture channel's sign the other
-    way round, which the fit warns of) is not pooled. Runs agree when Cochran's Q finds no
+    only such runs are pooled: signal-based sync absorbs the lead of D over the posture and
+    biases C and E (docs/model.md). A run whose D3 has C or E below zero (a posture channel's
+    sign the other way round, which the fit warns of) is not pooled. Runs agree when Cochran's
+    Q finds no
     difference in the slopes (C, E, H, I); j is not tested, since it carries each run's
     posture zero offsets. The prediction interval of
     coefficients.json is the 2.5–97.5 % range of the residuals that the pooled D3 leaves on
