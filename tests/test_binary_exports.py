@@ -114,6 +114,25 @@ def test_tdms_channel_from_a_slower_group_is_interpolated_not_extrapolated(tmp_p
     assert any("interpolated" in w for w in outcome.warnings)
 
 
+def test_tdms_channels_all_in_a_group_other_than_the_sources_take_their_own_timing(tmp_path):
+    """The source names one group and its channels, each with `group`, another. Before: the first channel was
+    looked for in the source's group, and the error told to set the group that was set."""
+    from nptdms import ChannelObject
+
+    run = tmp_path / "R"
+    run.mkdir()
+    fast = {"wf_increment": 1 / 260, "wf_start_offset": 0.0, "wf_start_time": np.datetime64(START, "us")}
+    slow = {"wf_increment": 0.1, "wf_start_offset": 0.0, "wf_start_time": np.datetime64(START, "us")}
+    _tdms(run / "p.tdms", {"Radsatz": [ChannelObject("Radsatz", "P_li", np.full(50, 60.0), properties=slow)],
+                           "Kamera": [ChannelObject("Kamera", "roll", ROLL, properties=fast),
+                                      ChannelObject("Kamera", "lateral", LAT, properties=fast)]})
+    channels = {k: {**v, "group": "Kamera"} for k, v in CHANNELS.items()}
+    outcome, tables = ingest(write_run(run, _posture("tdms", "p.tdms", channels, group="Radsatz")), tmp_path / "out")
+    assert outcome.ok, outcome.errors
+    _check(tables)
+    assert tables["posture"][1]["resampled"] == {}
+
+
 def test_tdms_string_channel_is_an_ingest_error_not_a_crash(tmp_path):
     from nptdms import ChannelObject
 

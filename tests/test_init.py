@@ -367,3 +367,30 @@ def test_one_mdf4_logger_with_a_100_hz_imu_group_drafts_both_sources_at_their_ra
     assert not any("off the nominal" in w for w in outcome.warnings), outcome.warnings
     np.testing.assert_allclose(tables["posture"][0]["roll_deg"], roll, rtol=1e-12)
     np.testing.assert_allclose(tables["wheelset"][0]["P_left_N"], loads[0] * 1e3, rtol=1e-12)
+
+
+def test_one_tdms_file_with_a_100_hz_camera_group_drafts_both_sources_at_their_rates(tmp_path):
+    from nptdms import ChannelObject, GroupObject, TdmsWriter
+
+    run = tmp_path / "R"
+    run.mkdir()
+    t100, roll, lat = posture_signals(rate_hz=100.0)
+    rng = np.random.default_rng(3)
+    loads = 60 + rng.standard_normal((2, T.size))
+    fast = {"wf_increment": 1 / 260, "wf_start_offset": 0.0, "unit_string": "kN"}
+    slow = {"wf_increment": 0.01, "wf_start_offset": 0.0}
+    with TdmsWriter(run / "daq.tdms") as writer:
+        writer.write_segment([GroupObject("Radsatz"), ChannelObject("Radsatz", "P_li", loads[0], properties=fast),
+                              ChannelObject("Radsatz", "P_re", loads[1], properties=fast),
+                              ChannelObject("Radsatz", "Speed", np.full(T.size, 69.4),
+                                            properties={**fast, "unit_string": "m/s"}),
+                              GroupObject("Kamera"),
+                              ChannelObject("Kamera", "Roll", roll, properties={**slow, "unit_string": "deg"}),
+                              ChannelObject("Kamera", "Lateral", lat, properties={**slow, "unit_string": "m"})])
+    text, _, outcome, tables = _draft_and_ingest(run, tmp_path / "out")
+    assert outcome.ok, (outcome.errors, text)
+    posture = text[text.index("[sources.posture]"):]
+    assert "nominal_rate_hz = 100  # CHECK" in posture and "nominal_rate_hz" not in text[:text.index(posture)]
+    assert posture.count('group = "Kamera"') == 1 and 'group = "Radsatz"' not in posture  # the source's own group
+    assert not any("off the nominal" in w for w in outcome.warnings), outcome.warnings
+    np.testing.assert_allclose(tables["posture"][0]["roll_deg"], roll, rtol=1e-12)

@@ -70,8 +70,12 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
                                "if this is the one")
                 continue
             mine = [g for g in d.channels if owner[g.column] == role]
-            sources[role] = replace(d, channels=mine, unmapped=d.unmapped + extra, keys=dict(d.keys),
-                                    notes=dict(d.notes), rate_hz=_base_rate(mine, role) or d.rate_hz)
+            keys, groups = dict(d.keys), {g.group for g in mine}
+            if "group" in keys and len(groups) == 1 and None not in groups:  # all in a group of their own
+                keys["group"] = groups.pop()
+                mine = [replace(g, group=None) for g in mine]
+            sources[role] = replace(d, channels=mine, unmapped=d.unmapped + extra, keys=keys, notes=dict(d.notes),
+                                    rate_hz=_base_rate(mine, role) or d.rate_hz)
             extra = []  # named once, under the file's first source
     if "posture" not in sources:
         why = f" (skipped {'; '.join(skipped)})" if skipped else ""  # a file that could not be read says why

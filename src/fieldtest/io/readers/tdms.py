@@ -43,9 +43,11 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | Non
         base_group = _group(tdms, spec.group or wanted[0].group, key="group")
         if spec.time:
             time, start = _time_channel(base_group, spec)
-            base = None
-        else:
-            base = _channel(tdms, base_group, wanted[0])
+            base, time_group = None, base_group
+        else:  # the first requested channel's own timing, in its own group when it names one
+            time_group = _group(tdms, wanted[0].group, key=f"channels.{wanted[0].column}.group") \
+                if wanted[0].group else base_group
+            base = _channel(tdms, time_group, wanted[0])
             time, start = _waveform_time(base, spec)
         columns, units, dtypes, resampled = {}, {}, {}, {}
         for item in wanted:
@@ -56,7 +58,7 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | Non
                 raise IngestError("holds timestamps, not measured values", column=item.column,
                                   hint="A timestamp channel belongs in 'time'.")
             values = np.asarray(data, dtype=np.float64)
-            if channel is not base and not (group is base_group and values.size == time.size):
+            if channel is not base and not (group is time_group and values.size == time.size):
                 t_own, own_start = _waveform_time(channel, spec)
                 if start is not None and own_start is not None:
                     t_own = t_own + (own_start - start).total_seconds()
