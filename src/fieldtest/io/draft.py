@@ -98,7 +98,8 @@ def draft_run(run_dir: Path) -> tuple[str, list[str]]:
     if "wheelset" in sources and sources["wheelset"].file == sources["posture"].file:
         at = lines.index("[sources.posture]")
         lines[at:at] = ["# The posture is in the wheelset's file: one acquisition system, one clock, which sync",
-                        "# takes as it is (no offset to find)."]
+                        "# takes as it is (no offset to find). If the file was merged afterwards from two systems'",
+                        '# logs, set method = "pulse" or "xcorr" under [sync] in fieldtest.toml.']
     for s in skipped:
         lines.append(f"# skipped {s}")
     return "\n".join(lines).rstrip() + "\n", todo
