@@ -155,8 +155,9 @@ def test_a_posture_channel_or_a_leeward_side_the_other_way_round_is_named(tmp_pa
 
 
 def test_plausibility_warnings_hold_back_where_the_data_do_not_decide():
-    """An interval that reaches zero, a ratio to the analytic value within 5 times, no vehicle file, and peaks
-    of both signs (or one alone) draw no warning; just past each bound, each does."""
+    """An interval that reaches zero, a ratio to the analytic value within 5 times, without a vehicle file a C
+    and an E below what no car body exceeds, and peaks of both signs (or one alone) draw no warning; just past
+    each bound, each does."""
     from fieldtest.stages.fit_checks import plausibility_warnings
 
     def d3(C, E, half=0.01):
@@ -167,7 +168,11 @@ def test_plausibility_warnings_hold_back_where_the_data_do_not_decide():
     peaks = [{"D": 0.8}, {"D": -0.7}]
     assert plausibility_warnings(d3(-0.005, 4.0), peaks, analytic, "right") == []  # C's interval reaches zero
     assert plausibility_warnings(d3(0.249, 0.81), peaks, analytic, "right") == []  # 4.98 and 1/4.94 times
-    assert plausibility_warnings(d3(3.0, 4000.0), peaks, None, "right") == []  # no vehicle: no scale to judge by
+    assert plausibility_warnings(d3(0.99, 99.0), peaks, None, "right") == []  # no vehicle: only what no car body has
+    c, e = plausibility_warnings(d3(3.57, 3431.0), peaks, None, "right")  # a roll in rad, a lateral in m
+    assert c.startswith("D3's C is 3.57 /deg: D would reach 1 (a wheel lifting) at 0.28 deg of roll")
+    assert "A roll logged in rad but declared in deg gives 57.3 times the C" in c
+    assert "at 0.291 mm of lateral" in e and "1000 times the E" in e
     assert plausibility_warnings(d3(0.05, 4.0), [{"D": -0.8}], analytic, "right") == []  # one peak decides nothing
     (c,) = plausibility_warnings(d3(0.251, 4.0), peaks, analytic, "right")
     assert c.startswith("D3's C is 0.251 /deg, 5.02 times the vehicle's analytic") and "close to" not in c

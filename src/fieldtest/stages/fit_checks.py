@@ -3,10 +3,11 @@
 A car body that rolls or moves towards the leeward side loads the leeward wheel, so C and E
 are positive on every vehicle, as the analytic ones are. An interval wholly below zero says
 that a channel's sign convention is not fieldtest's. A C or E many times from the analytic
-one points at the channel's unit (a roll in rad declared in deg gives 57.3 times) or at the
-vehicle file. A wrong ``leeward_side`` turns D, roll and lateral together: C and E stay as
-they are, but the crosswind's peaks of D go negative. D's own sign the other way round (the
-two wheels' columns swapped) turns C, E and the peaks together.
+one, or above what any car body has when there is no vehicle file, points at the channel's
+unit (a roll in rad declared in deg gives 57.3 times) or at the vehicle file. A wrong
+``leeward_side`` turns D, roll and lateral together: C and E stay as they are, but the
+crosswind's peaks of D go negative. D's own sign the other way round (the two wheels'
+columns swapped) turns C, E and the peaks together.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ _SIGNED = {"C_per_deg": ("C", "roll", "/deg", "rolls"), "E_per_m": ("E", "latera
 #: How far a fitted C or E may be from the analytic one before the fit asks about units: the
 #: analytic model and the absorbed lead of cross-correlation move them by tens of per cent.
 ANALYTIC_FACTOR = 5.0
+#: Without a vehicle file, the most any car body's C or E can be: at 1° of roll, or 10 mm of lateral
+#: displacement, D would reach 1 (a wheel lifting), where car bodies roll a few degrees in strong gusts.
+PHYSICAL_MAX = {"C_per_deg": (1.0, "deg", 1.0), "E_per_m": (100.0, "mm", 1e3)}  # (most, shown in, per unit)
 #: Unit mix-ups that scale a posture coefficient by a known factor: (factor, what gives it).
 _UNIT_SLIPS = {
     "C_per_deg": ((180 / np.pi, "a roll logged in rad but declared in deg"),
@@ -47,8 +51,8 @@ def plausibility_warnings(d3: dict, peaks: list[dict], analytic: dict | None, le
                 "the two wheels' forces are swapped. Check column in [sources.wheelset.channels.P_left] and "
                 "[sources.wheelset.channels.P_right]"]
     out = [_sign(d3, key, analytic) for key in negative]
-    if analytic:
-        out += [w for key in _SIGNED if key not in negative and (w := _scale(d3, key, analytic)) is not None]
+    check = _scale if analytic else _bound
+    out += [w for key in _SIGNED if key not in negative and (w := check(d3, key, analytic)) is not None]
     if peaks_negative:
         other = "left" if leeward_side == "right" else "right"
         out.append(f"each of the {len(peaks)} largest peaks of |D| is negative: there the {other} wheel carries more "
@@ -66,6 +70,19 @@ def _sign(d3: dict, key: str, analytic: dict | None) -> str:
             f"car body that {verb} towards the leeward side raises D ({coef} > 0 on every vehicle{vehicle}). Is "
             f"{signal}'s sign the other way round? fieldtest's {signal} is positive when the car body {verb} to the "
             f"right, looking in the direction of travel: scale = -1 in [sources.posture.channels.{signal}] turns it")
+
+
+def _bound(d3: dict, key: str, _: None) -> str | None:
+    coef, signal, unit, _ = _SIGNED[key]
+    most, shown, per = PHYSICAL_MAX[key]
+    if d3[key] <= most:
+        return None
+    factor, slip = _UNIT_SLIPS[key][0]
+    return (f"D3's {coef} is {d3[key]:.4g} {unit}: D would reach 1 (a wheel lifting) at {per / d3[key]:.3g} {shown} "
+            f"of {signal}, and no car body's {coef} is above {most:g} {unit} (D = 1 at {per / most:g} {shown}). Is "
+            f"{signal}'s unit right (unit in [sources.posture.channels.{signal}])? {slip[0].upper() + slip[1:]} gives "
+            f"{factor:.4g} times the {coef}. A vehicle file (vehicle in run.toml) lets the fit compare it with the "
+            "analytic one")
 
 
 def _scale(d3: dict, key: str, analytic: dict) -> str | None:

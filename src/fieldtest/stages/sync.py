@@ -311,5 +311,6 @@ STAGE = Stage(
     reads=("ingest/wheelset.parquet", "ingest/posture.parquet"),
     writes=(f"{NAME}/{ALIGNED}", f"{NAME}/{CLOCK}"),
     func=run,
-    description="clock sync (pulse, xcorr or stamps), Hampel despike, uniform grid with gaps marked, indices",
+    description="clock sync (one clock, pulse, xcorr or stamps), Hampel despike, uniform grid with gaps marked, "
+                "indices",
 )
