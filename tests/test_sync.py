@@ -310,6 +310,8 @@ def test_one_acquisition_system_that_logs_both_is_one_clock(tmp_path):
     assert abs(f["C_per_deg"] / clean["C_per_deg"] - 1) < 0.05 < abs(xcorr["fits"]["D3"]["C_per_deg"]
                                                                      / clean["C_per_deg"] - 1)
     assert any("one acquisition system" in n for n in one["notes"])
+    html = (tmp_path / "auto" / "ONE" / "report.html").read_text(encoding="utf-8")
+    assert "one clock (shared)" in html and "the two panels are the same" in html
     # two files that one system wrote on one clock: `sync.method = "shared"` says so
     shutil.copytree(sim, tmp_path / "two" / "ONE")
     result = _run_with(tmp_path / "two", tmp_path / "shared", "sync.method=shared")

@@ -31,6 +31,10 @@ from fieldtest.report.run_figures import MODEL_ORDER, run_figures
 
 NOT_AVAILABLE = "Not available for this run."
 
+#: The sync methods of results.json as a reader of the report names them.
+SYNC_METHODS = {"shared": "one clock (shared)", "pulse": "sync pulse", "xcorr": "cross-correlation",
+                "start": "start stamps"}
+
 
 def read_json(path: Path) -> dict | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
@@ -87,7 +91,7 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
     if r.get("sync"):
         s, qs = r["sync"], quality["sync"]
         spikes = sum((qs.get("spikes_removed") or {}).values())
-        blocks.append(Table([cells(s["method"], *numeric(
+        blocks.append(Table([cells(SYNC_METHODS.get(s["method"], s["method"]), *numeric(
             num(s["offset_s"], 7), short_time(s.get("offset_se_s")), num(s["drift_ppm"], 4), num(s["quality"], 3),
             num(s.get("physical_lag_s"), 3), str(spikes),
             f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],
@@ -95,8 +99,11 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
              "spikes removed", "invalid grid samples"]))
         blocks.append(Paragraph("t_wheelset = offset + (1 + drift·10⁻⁶)·t_posture. A negative physical lag means "
                                 "D leads the posture.", note=True))
+    one_clock = (r.get("sync") or {}).get("method") == "shared"
     blocks.append(figure_or_note(figs["alignment"], "D and roll, each low-passed at 2 Hz and normalised, around the "
-                                 "largest |D|: on their own clocks, then after sync."))
+                                 "largest |D|: " + ("both on the one clock of the system that logged them (the two "
+                                                    "panels are the same)." if one_clock else
+                                                    "on their own clocks, then after sync.")))
     return Section("quality", "Data quality", blocks)
 
 
