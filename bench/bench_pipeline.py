@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import shutil
 import statistics
 import subprocess
@@ -94,6 +95,15 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
+def _timed_command(args: list[str], env: dict[str, str], cpu: list[float]) -> float:
+    """Wall time of a command; its CPU time (user and system, its threads and children) appended to ``cpu``."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = _timed(lambda: subprocess.run(args, env=env, check=True, capture_output=True))
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return wall
+
+
 def _spread(values: list[float]) -> str:
     return f"{statistics.median(values):.2f} | {min(values):.2f}–{max(values):.2f}"
 
@@ -110,7 +120,8 @@ def side_by_side(duration_s: float, repeats: int) -> None:
 
     here = Path(__file__).parent
     env = command_env(here.parent / "src")
-    rows: dict[str, list[float]] = {k: [] for k in ("fieldtest", "analysis", "report", "notebook", "floor", "pdf")}
+    rows: dict[str, list[float]] = {k: [] for k in ("fieldtest", "analysis", "report", "notebook", "floor", "pdf",
+                                                     "fieldtest_cpu", "notebook_cpu")}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         scn = Scenario(run_id="HOUR", case="field", duration_s=duration_s, seed=1, deflections=True,
@@ -120,15 +131,15 @@ def side_by_side(duration_s: float, repeats: int) -> None:
         out = root / "out"
         for _ in range(repeats):
             shutil.rmtree(out, ignore_errors=True)
-            rows["fieldtest"].append(_timed(lambda: subprocess.run(
+            rows["fieldtest"].append(_timed_command(
                 [sys.executable, "-m", "fieldtest", "run", str(run_dir), "--out", str(out), "--json"],
-                env=env, check=True, capture_output=True)))
+                env, rows["fieldtest_cpu"]))
             stages = RunLock(out / "HOUR").stages
             rows["report"].append(stages["report"]["seconds"])
             rows["analysis"].append(sum(e["seconds"] for name, e in stages.items() if name != "report"))
-            rows["notebook"].append(_timed(lambda: subprocess.run(
+            rows["notebook"].append(_timed_command(
                 [sys.executable, str(here / "notebook_baseline.py"), str(run_dir), str(root / "notebook")],
-                env=env, check=True, capture_output=True)))
+                env, rows["notebook_cpu"]))
             rows["floor"].append(_timed(lambda: [pacsv.read_csv(f) for f in files]))
             doc = run_document(out / "HOUR")
             rows["pdf"].append(_timed(lambda: render_pdf(doc)))
@@ -140,6 +151,11 @@ def side_by_side(duration_s: float, repeats: int) -> None:
     print(f"| `fieldtest run`, HTML and PDF reports, whole process | {_spread(rows['fieldtest'])} | the notebook "
           f"| {med['fieldtest'] / med['notebook']:.2f}× |")
     print(f"| the notebook (`bench/notebook_baseline.py`), whole process | {_spread(rows['notebook'])} | | |")
+    print(f"| CPU time (user and system) of `fieldtest run` | {_spread(rows['fieldtest_cpu'])} | the notebook's "
+          f"| {med['fieldtest_cpu'] / med['notebook_cpu']:.2f}× |")
+    print(f"| CPU time of the notebook | {_spread(rows['notebook_cpu'])} | | |")
+    print(f"| cores `fieldtest run` keeps busy, on average (CPU time / wall time) | "
+          f"{med['fieldtest_cpu'] / med['fieldtest']:.2f} | | | |")
     print(f"| the stages without the report | {_spread(rows['analysis'])} | the CSV-parse floor "
           f"| {med['analysis'] / med['floor']:.1f}× |")
     print(f"| CSV-parse floor (pyarrow, both logs) | {_spread(rows['floor'])} | | |")
