@@ -85,7 +85,9 @@ def main() -> None:
     print(f"\nend to end without reports: {analysis:.2f} s ({n / analysis:,.0f} samples/s)")
     print(f"end to end with reports:    {analysis + stage_t['report']:.2f} s "
           f"(report {stage_t['report']:.2f} s = {stage_t['report'] / analysis:.2f} of the analysis)")
-    print(f"ratio of end to end without reports to the CSV-parse floor: {analysis / floors['ingest'][1]:.2f}x")
+    print(f"ratio of end to end without reports, in this process, to polars' read_csv of both logs: "
+          f"{analysis / floors['ingest'][1]:.2f}x (the target's ratio is the side-by-side one below: the command "
+          "against pyarrow's parse)")
     side_by_side(args.duration_s, args.repeats)
 
 
