@@ -38,7 +38,7 @@ test: $(VENV)/.installed-test
 	$(BYTECODE) $(BIN)/python -m pytest -n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup
 
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
-## (notebook, CSV floor, PDF, --jobs 2 beside two --jobs 1 commands at once), every
+## (notebook, its CPU time, CSV floor, PDF, --jobs 2 beside two --jobs 1 commands at once), every
 ## results.json number against the last commit that changed a number on purpose
 ## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording, which now names one
 ## acquisition system's clock), and ingest of every format
