@@ -68,10 +68,11 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     excluded = {run: f"D3's {' and '.join(k[0] for k in keys)} below zero, which no vehicle has: a posture channel's "
                      "sign looks the other way round (see the run's warning)" for run, keys in signs.items() if keys}
     fitted = [r for r in fitted if r["run_id"] not in excluded]
-    true_time = [r for r in fitted if on_true_time((r.get("sync") or {}).get("method"),
-                                                    (r.get("sync") or {}).get("offset_se_s"))]
+    sync = {r["run_id"]: r.get("sync") or {} for r in fitted}
+    true_time = [r for r in fitted
+                 if on_true_time(sync[r["run_id"]].get("method"), sync[r["run_id"]].get("offset_se_s"))]
     ok = true_time or fitted
-    excluded |= {r["run_id"]: f"clocks aligned by {(r.get('sync') or {}).get('method')}; runs on true time (one clock, "
+    excluded |= {r["run_id"]: f"clocks aligned by {sync[r['run_id']].get('method')}; runs on true time (one clock, "
                               "a pulse, or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
