@@ -301,6 +301,36 @@ def test_a_held_table_is_read_as_read_only_views_of_it_and_its_file_holds_the_sa
         HELD.forget(tmp_path)
 
 
+def test_float_columns_are_stored_byte_stream_split_bit_for_bit_and_smaller(tmp_path):
+    """The store's tables split float columns into byte streams before lz4: the same bits come
+    back, from the file, and a slowly varying signal takes less room than plain lz4 gives it."""
+    import pyarrow.parquet as pq
+
+    from fieldtest.io.tables import HELD
+
+    rng = np.random.default_rng(3)
+    t = np.arange(200_000) / FS
+    x = 0.3 * np.sin(2 * np.pi * 0.4 * t) + 1e-3 * rng.standard_normal(t.size)  # a measured, noisy signal
+    valid = x > -0.2
+    path = tmp_path / "split.parquet"
+    try:
+        with TableWriter(path, {"what": "test"}) as writer:
+            writer.write({"time_s": t, "x": x, "valid": valid})
+        HELD.forget(tmp_path)
+        arrays, _ = read_table(path)
+        assert arrays["x"].tobytes() == x.tobytes() and arrays["time_s"].tobytes() == t.tobytes()
+        np.testing.assert_array_equal(arrays["valid"], valid)
+        group = pq.ParquetFile(path).metadata.row_group(0)
+        column = {group.column(i).path_in_schema: group.column(i) for i in range(group.num_columns)}
+        assert "BYTE_STREAM_SPLIT" in column["x"].encodings and "BYTE_STREAM_SPLIT" in column["time_s"].encodings
+        assert "BYTE_STREAM_SPLIT" not in column["valid"].encodings
+        plain = tmp_path / "plain.parquet"
+        pq.write_table(pq.read_table(path), plain, compression="lz4", use_dictionary=False)
+        assert path.stat().st_size < 0.9 * plain.stat().st_size
+    finally:
+        HELD.forget(tmp_path)
+
+
 def test_channel_checks_take_the_extremes_of_the_finite_samples_only():
     x = np.linspace(-2.0, 3.0, 5000)  # lateral in m: 3 m is implausible, and is the largest finite sample
     x[[10, 4000]] = [np.nan, np.inf]  # an inf would be the maximum, and a NaN would poison min() and max()
