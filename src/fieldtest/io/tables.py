@@ -164,9 +164,8 @@ def write_arrays(path: Path, arrays: dict[str, np.ndarray], meta: Mapping[str, A
 def parquet_writer(fh: BinaryIO, schema):
     """The Parquet writer of every table: blocks go in with ``write_table(block, row_group_size=ROW_GROUP)``,
     and :func:`close_table` ends it."""
-    import pyarrow.parquet as pq
-
     import pyarrow as pa
+    import pyarrow.parquet as pq
 
     # lz4 and no dictionary pages: intermediate artefacts are written and read once per
     # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x).
