@@ -169,10 +169,10 @@ def parquet_writer(fh: BinaryIO, schema):
 
     # lz4 and no dictionary pages: intermediate artefacts are written and read once per
     # stage, and measured floats never repeat enough for a dictionary (trying one costs 2.5x).
-    # Float columns are split into byte streams first (each value's sign and exponent bytes
-    # together, then the next bytes, ...): lz4 then finds the repeats a slowly varying signal
-    # has in its high bytes, and an hour's tables are a fifth to a quarter smaller, for the
-    # same writing time and faster digests. Lossless: the numbers read back are the same bits.
+    # Float columns are split into byte streams first (Parquet's BYTE_STREAM_SPLIT: byte k of
+    # every value in stream k): the sign-and-exponent bytes, which a slowly varying signal
+    # repeats, then sit side by side for lz4, and an hour's tables are a fifth to a quarter
+    # smaller, for the same writing time and faster digests. Lossless: the same bits read back.
     floats = [f.name for f in schema if pa.types.is_floating(f.type)]
     return pq.ParquetWriter(fh, schema, compression="lz4", use_dictionary=False,
                             use_byte_stream_split=floats or False)
