@@ -85,14 +85,18 @@ def _tokens(base: str) -> list[str]:
     return out
 
 
+def _side(tokens: list[str]) -> str | None:
+    """The wheel side (``left`` or ``right``) that one of ``tokens`` names, if any."""
+    return next((s for s, words in _SIDE.items() if any(t in words for t in tokens)), None)
+
+
 def _force_names(name: str) -> tuple[str, str | None, str | None] | None:
     """(the force letter, the side, the unit's kind) of a name like ``Y_li [kN]`` or ``Q1L``, else None."""
     base, unit = split_name(name)
     tokens = _tokens(base)
     if not tokens or tokens[0] not in ("p", "q", "y"):
         return None
-    side = next((s for s, words in _SIDE.items() if any(t in words for t in tokens[1:])), None)
-    return tokens[0], side, UNIT_KINDS.get(unit or "")
+    return tokens[0], _side(tokens[1:]), UNIT_KINDS.get(unit or "")
 
 
 def en14363_names(names: list[str], units: dict[str, str | None] | None = None) -> bool:
@@ -135,7 +139,7 @@ def match_signal(name: str, *, taken: set[str] = frozenset(), unit: str | None =
         return exact, unit_from_name, True
     tokens = _tokens(base)
     joined = "_".join(tokens)
-    side = next((s for s, words in _SIDE.items() if any(t in words for t in tokens[1:] or tokens)), None)
+    side = _side(tokens[1:] or tokens)
     for signal, words in _WORDS_EN14363 if en14363 else _WORDS:
         if not (joined in words or any(t in words for t in tokens) or any(w in joined for w in words if len(w) > 3)):
             continue
