@@ -72,7 +72,8 @@ def _sign(d3: dict, key: str, analytic: dict | None) -> str:
             f"right, looking in the direction of travel: scale = -1 in [sources.posture.channels.{signal}] turns it")
 
 
-def _bound(d3: dict, key: str, _: None) -> str | None:
+def _bound(d3: dict, key: str, analytic: None) -> str | None:
+    """The warning when, without a vehicle file, D3's C or E is above what any car body has (:data:`PHYSICAL_MAX`)."""
     coef, signal, unit, _ = _SIGNED[key]
     most, shown, per = PHYSICAL_MAX[key]
     if d3[key] <= most:
