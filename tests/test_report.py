@@ -190,6 +190,12 @@ def test_campaign_report(sim_campaign):
     doc = json.loads((out / "campaign.json").read_text())
     assert _num(doc["pooled"]["D3"]["C_per_deg"]["estimate"], 5) in " ".join(page.text)
     assert len(PdfReader(out / "campaign.pdf").pages) >= 1
+    # the runs table names each run's sync method in the words the run report uses, not its key
+    rows = {r["run_id"]: r for r in doc["runs"]}
+    assert {rows[k]["sync"]["method"] for k in ("PULSE", "XCORR")} == {"pulse", "xcorr"}
+    for run_id, words in (("PULSE", "sync pulse"), ("XCORR", "cross-correlation")):
+        row = re.search(rf"<tr>\s*<td[^>]*>{run_id}</td>.*?</tr>", html, re.S).group(0)
+        assert f">{words}<" in row and f">{rows[run_id]['sync']['method']}<" not in row, row
 
 
 def test_report_command_rebuilds_identically_but_for_the_timestamp(sim_campaign, hashes):

@@ -264,6 +264,8 @@ def test_the_campaign_pools_runs_on_true_time_and_leaves_cross_correlated_ones_o
     assert doc["pooled"]["D3"]["runs"] == ["PTP"]
     assert set(doc["excluded_from_pooling"]) == {"HAND", "XC"}
     why = doc["excluded_from_pooling"]["XC"]
+    assert why.startswith("clocks aligned by cross-correlation; "), why
+    assert doc["excluded_from_pooling"]["HAND"].startswith("clocks aligned by start stamps; ")
     assert "runs on true time (one clock, a pulse, or start stamps good to 1 ms) are pooled" in why
 
 

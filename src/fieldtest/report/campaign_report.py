@@ -6,7 +6,18 @@ from pathlib import Path
 
 from fieldtest import __version__
 from fieldtest.report import figures
-from fieldtest.report.document import Cell, Document, Paragraph, Section, Table, cells, interval, num, numeric
+from fieldtest.report.document import (
+    Cell,
+    Document,
+    Paragraph,
+    Section,
+    Table,
+    cells,
+    interval,
+    num,
+    numeric,
+    sync_method,
+)
 from fieldtest.report.run_report import figure_or_note, now, read_json
 
 
@@ -16,7 +27,7 @@ def _runs_section(doc: dict, out: Path) -> Section:
         f = (row.get("fits") or {}).get("D3") or {}
         linked = (out / row["run_id"] / "report.html").is_file()
         rows.append(cells(row["run_id"], Cell(row["status"], "ok" if row["status"] == "ok" else "failed"),
-                          row["sync"]["method"] if row.get("sync") else "–",
+                          sync_method((row.get("sync") or {}).get("method")),
                           *numeric(
                               num(row["dominant_hz"].get("roll"), 3), num(row["dominant_hz"].get("D"), 3),
                               num(f.get("C_per_deg"), 4), num(f.get("E_per_m"), 4), num(f.get("r2"), 4),

@@ -35,6 +35,16 @@ def short_time(seconds) -> str:
     return f"{num(seconds, 3)} s" if seconds >= 1.0 else f"{num(seconds * 1e3, 3)} ms"
 
 
+#: The sync methods of results.json as a reader of the report names them.
+SYNC_METHODS = {"shared": "one clock (shared)", "pulse": "sync pulse", "xcorr": "cross-correlation",
+                "start": "start stamps"}
+
+
+def sync_method(key: str | None) -> str:
+    """A sync method in words, as both reports name it; the key itself if it is new, an en dash for none."""
+    return "–" if key is None else SYNC_METHODS.get(key, key)
+
+
 def interval(ci, digits: int = 4) -> str:
     return f"[{num(ci[0], digits)}, {num(ci[1], digits)}]" if ci else "–"
 

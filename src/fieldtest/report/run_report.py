@@ -26,15 +26,11 @@ from fieldtest.report.document import (
     num,
     numeric,
     short_time,
+    sync_method,
 )
 from fieldtest.report.run_figures import MODEL_ORDER, run_figures
 
 NOT_AVAILABLE = "Not available for this run."
-
-#: The sync methods of results.json as a reader of the report names them.
-SYNC_METHODS = {"shared": "one clock (shared)", "pulse": "sync pulse", "xcorr": "cross-correlation",
-                "start": "start stamps"}
-
 
 def read_json(path: Path) -> dict | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
@@ -91,7 +87,7 @@ def _quality_section(r: dict, quality: dict, figs: dict) -> Section:
     if r.get("sync"):
         s, qs = r["sync"], quality["sync"]
         spikes = sum((qs.get("spikes_removed") or {}).values())
-        blocks.append(Table([cells(SYNC_METHODS.get(s["method"], s["method"]), *numeric(
+        blocks.append(Table([cells(sync_method(s["method"]), *numeric(
             num(s["offset_s"], 7), short_time(s.get("offset_se_s")), num(s["drift_ppm"], 4), num(s["quality"], 3),
             num(s.get("physical_lag_s"), 3), str(spikes),
             f"{num(qs.get('invalid_samples'))} of {num(qs.get('grid_samples'))}"))],

@@ -17,6 +17,7 @@ from fieldtest.core.pooling import pool
 from fieldtest.core.sync import on_true_time
 from fieldtest.io.blocks import TableReader
 from fieldtest.io.store import write_json
+from fieldtest.report.document import sync_method
 from fieldtest.stages.filter import FILTERED
 from fieldtest.stages.fit_checks import below_zero
 
@@ -72,7 +73,7 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     true_time = [r for r in fitted
                  if on_true_time(sync[r["run_id"]].get("method"), sync[r["run_id"]].get("offset_se_s"))]
     ok = true_time or fitted
-    excluded |= {r["run_id"]: f"clocks aligned by {sync[r['run_id']].get('method')}; runs on true time (one clock, "
+    excluded |= {r["run_id"]: f"clocks aligned by {sync_method(sync[r['run_id']].get('method'))}; runs on true time (one clock, "
                               "a pulse, or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
