@@ -40,11 +40,11 @@ test: $(VENV)/.installed-test
 ## make bench: throughput of each stage on a simulated one-hour run, the side-by-side ratios
 ## (notebook, its CPU time, CSV floor, PDF, --jobs 2 beside two --jobs 1 commands at once), every
 ## results.json number against the last commit that changed a number on purpose
-## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording, which now names one
-## acquisition system's clock), and ingest of every format
+## (NUMBERS_BASELINE: the clock's part of the intervals, then true time's wording, then the sync
+## method in words in the reason for leaving a run out of the pooling), and ingest of every format
 ## beside the commit before the readers package (BENCH_BASELINE)
 BENCH_BASELINE ?= 6887ed9
-NUMBERS_BASELINE ?= 54664e8
+NUMBERS_BASELINE ?= fefecc0
 bench: $(VENV)/.installed-test
 	$(BIN)/python bench/bench_pipeline.py
 	$(BIN)/python bench/bench_runner.py --pdf --capacity
