@@ -32,6 +32,7 @@ from fieldtest.report.run_figures import MODEL_ORDER, run_figures
 
 NOT_AVAILABLE = "Not available for this run."
 
+
 def read_json(path: Path) -> dict | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
 

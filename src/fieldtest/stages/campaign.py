@@ -73,8 +73,9 @@ def aggregate(out: Path, run_ids: list[str]) -> dict:
     true_time = [r for r in fitted
                  if on_true_time(sync[r["run_id"]].get("method"), sync[r["run_id"]].get("offset_se_s"))]
     ok = true_time or fitted
-    excluded |= {r["run_id"]: f"clocks aligned by {sync_method(sync[r['run_id']].get('method'))}; runs on true time (one clock, "
-                              "a pulse, or start stamps good to 1 ms) are pooled" for r in fitted if r not in ok}
+    excluded |= {r["run_id"]: f"clocks aligned by {sync_method(sync[r['run_id']].get('method'))}; runs on true "
+                              "time (one clock, a pulse, or start stamps good to 1 ms) are pooled"
+                 for r in fitted if r not in ok}
     pooled = {}
     for name, spec in MODELS.items():
         runs = [r for r in ok if name in r["fits"]]
