@@ -310,7 +310,9 @@ def test_hold_takes_only_tables_it_can_size_within_the_budget(tmp_path):
 
 @pytest.mark.parametrize("values", [np.linspace(0, 1, 7), np.float32([1.5, np.nan, -2]), np.arange(5, dtype=np.int16),
                                     np.array([True, False, True, True, False, False, True, True, True]),
-                                    np.arange(10.0)[::2]])
+                                    np.arange(10.0)[::2], np.arange(0, 5_000, 1000).astype("datetime64[us]"),
+                                    np.array(["2026-12-23T10:00:00.000000001", "1969-12-31T23:59:59"],
+                                             "datetime64[ns]")])
 def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
     import pyarrow as pa
 
@@ -326,6 +328,20 @@ def test_arrow_tables_and_columns_round_trip_as_pyarrow_makes_them(values):
         got, want = column_array(column), column.to_numpy()
         assert got.dtype == want.dtype
         np.testing.assert_array_equal(got, want)
+
+
+def test_a_zoned_time_stamp_column_comes_out_as_its_utc_counts_as_pyarrow_gives_them():
+    import pyarrow as pa
+
+    from fieldtest.io.arrow import column_array
+
+    stamps = np.array(["2026-03-29T00:30", "2026-03-29T01:30", "2026-03-29T02:30"], "datetime64[ms]")
+    chunk = pa.array(stamps.astype(np.int64), pa.int64()).view(pa.timestamp("ms", tz="Europe/Berlin"))
+    column = pa.chunked_array([chunk.slice(1), chunk.slice(0, 1)])
+    got, want = column_array(column), column.to_numpy()
+    assert got.dtype == want.dtype == np.dtype("datetime64[ms]")
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got, stamps[[1, 2, 0]])
 
 
 def test_a_unit_conversion_leaves_dask_unimported_and_importable():
@@ -347,13 +363,14 @@ def test_a_unit_conversion_leaves_dask_unimported_and_importable():
     assert done.stdout.split() == ["True"], done.stderr
 
 
-def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path):
-    """pyarrow's pa.table and to_numpy import pandas (a quarter of a second), and a cast of its booleans
-    pyarrow.compute (a tenth); fieldtest goes around them."""
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path, fmt):
+    """pyarrow's pa.table, pq.read_table and to_numpy import pandas (a quarter of a second), and a cast of
+    its booleans pyarrow.compute (a tenth); fieldtest goes around them, for a CSV and a Parquet source."""
     import subprocess
     import sys
 
-    run = write_simple_run(tmp_path / "raw")
+    run = write_simple_run(tmp_path / "raw", fmt=fmt)
     code = ("import sys; from pathlib import Path; from fieldtest.runner.run import process_run; "
             f"o = process_run(Path({str(run)!r}), Path({str(tmp_path / 'out')!r})); "
             "assert o.status == 'ok', o; print('pandas' in sys.modules, 'pyarrow.compute' in sys.modules)")

@@ -40,17 +40,22 @@ def column_array(column) -> np.ndarray:
     ``ChunkedArray.to_numpy`` does the same, but its converter imports pandas (a third of a
     second, once per process) even for plain floats; DLPack does not. Booleans, which Arrow
     packs into bits, are unpacked by NumPy (a cast by ``pyarrow.compute`` would import it, a
-    tenth of a second). Anything else (nulls, strings, time stamps) is left to ``to_numpy``.
+    tenth of a second). Time stamps are their 64-bit counts, viewed as ``datetime64`` of their
+    unit (the time zone, as ``to_numpy`` does too, is dropped: the counts are UTC). Anything
+    else (nulls, strings) is left to ``to_numpy``.
     """
     import pyarrow as pa
 
     chunks = column.chunks
     kind = column.type
     if not chunks or column.null_count or not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
-                                               or pa.types.is_boolean(kind)):
+                                               or pa.types.is_boolean(kind) or pa.types.is_timestamp(kind)):
         return column.to_numpy()
     if pa.types.is_boolean(kind):
         return np.concatenate([_bools(c) for c in chunks])
+    if pa.types.is_timestamp(kind):
+        counts = column_array(pa.chunked_array([c.view(pa.int64()) for c in chunks], pa.int64()))
+        return counts.view(f"datetime64[{kind.unit}]")
     if len(chunks) == 1:
         return np.from_dlpack(chunks[0])
     return np.concatenate([np.from_dlpack(c) for c in chunks])

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldtest.errors import IngestError
+from fieldtest.io.arrow import column_array
 from fieldtest.io.readers.base import (
     RawSource,
     Wanted,
@@ -33,8 +34,14 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | Non
     for column in columns:
         if column not in schema.names:
             raise missing_column(column, schema.names)
+
+    def read_columns():
+        # not pq.read_table, whose dataset layer imports pandas (a third of a second; so would to_numpy)
+        with pq.ParquetFile(path) as file:
+            return file.read(columns=columns)
+
     try:
-        table = interruptibly(lambda: pq.read_table(path, columns=columns))
+        table = interruptibly(read_columns)
     except (pa.ArrowException, OSError) as exc:
         raise IngestError(f"is a corrupt Parquet file: {first_line(exc)}") from exc
 
@@ -43,11 +50,11 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | Non
     if pa.types.is_timestamp(time_col.type):
         if time_col.null_count:
             raise IngestError(f"time has {time_col.null_count} empty value(s)", column=spec.time)
-        time, start = seconds_from_stamps(time_col.to_numpy(), column=spec.time)
+        time, start = seconds_from_stamps(column_array(time_col), column=spec.time)
         if time_col.type.tz:  # stored as UTC instants, labelled with a zone
             start = start.replace(tzinfo=dt.UTC)
     elif pa.types.is_floating(time_col.type) or pa.types.is_integer(time_col.type):
-        time, start = numeric_time(time_col.to_numpy(zero_copy_only=False), unit=spec.time_unit, column=spec.time)
+        time, start = numeric_time(column_array(time_col), unit=spec.time_unit, column=spec.time)
     else:
         raise IngestError(f"holds {time_col.type}, neither numbers nor timestamps", column=spec.time,
                           hint="The time column must be seconds (or time_unit) or a timestamp.")
@@ -57,7 +64,7 @@ def read(path: Path, spec: SourceSpec, wanted: list[Wanted], scratch: Path | Non
         col = table.column(column)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise IngestError(f"holds {col.type}, not numbers", column=column)
-        arrays[column] = col.to_numpy(zero_copy_only=False).astype(np.float64)
+        arrays[column] = column_array(col).astype(np.float64)
         dtypes[column] = str(col.type)
         if np.isnan(arrays[column]).all():
             raise IngestError("holds no values (all null)", column=column)
