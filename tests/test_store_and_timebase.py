@@ -363,6 +363,31 @@ def test_a_unit_conversion_leaves_dask_unimported_and_importable():
     assert done.stdout.split() == ["True"], done.stderr
 
 
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet", "tdms", "mdf4"])
+def test_an_ingested_source_is_handed_on_exactly_as_its_file_reads(tmp_path, fmt):
+    """Ingest hands its tables to sync from memory (a binary source's arrays as the stage made them,
+    without a copy): the same dtypes and numbers as the file, read-only and contiguous."""
+    from fieldtest.io import tables
+
+    run = write_simple_run(tmp_path / "raw", fmt=fmt)
+    outcome = process_run(run, tmp_path / "out", stages=("ingest",), keep_tables=True)
+    assert outcome.status == "ok", outcome.errors
+    paths = sorted((tmp_path / "out").glob("*/ingest/*.parquet"))
+    assert [p.name for p in paths] == ["posture.parquet", "wheelset.parquet"]
+    try:
+        held = {p: tables.HELD.get(p, None) for p in paths}
+        tables.HELD.entries.clear()
+        for path in paths:
+            assert held[path] is not None, path
+            disk, meta = read_table(path)
+            assert sorted(held[path][0]) == sorted(disk) and held[path][1] == meta
+            for name, values in held[path][0].items():
+                assert values.dtype == disk[name].dtype and np.array_equal(values, disk[name]), (path.name, name)
+                assert not values.flags.writeable and values.flags.c_contiguous
+    finally:
+        tables.HELD.entries.clear()
+
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
 def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path, fmt):
     """pyarrow's pa.table, pq.read_table and to_numpy import pandas (a quarter of a second), and a cast of

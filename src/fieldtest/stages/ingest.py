@@ -21,7 +21,7 @@ from fieldtest.io.readers import Wanted, check_file, csv, csv_parse, read_source
 from fieldtest.io.readers.base import TIME_UNITS
 from fieldtest.io.runconfig import SourceSpec, source_path
 from fieldtest.io.store import dumps_json, scratch_folder
-from fieldtest.io.tables import HELD, META_KEY, hold, remove_table, write_arrays, write_table
+from fieldtest.io.tables import HELD, META_KEY, hold, remove_table, write_arrays
 from fieldtest.io.units import resolve_unit, signal_conversion
 from fieldtest.stages.base import RunContext, Stage, StageOutput
 from fieldtest.stages.params import IngestParams
@@ -98,6 +98,13 @@ def _utc(start: dt.datetime | None, zone: dt.tzinfo) -> dt.datetime | None:
     return start.astimezone(dt.UTC)
 
 
+def _converted(values: np.ndarray, scale: float, offset: float) -> np.ndarray:
+    """``values * scale + offset`` as float64, in one new array (the same numbers as the expression)."""
+    out = np.multiply(values, scale, dtype=np.float64)
+    out += offset
+    return out
+
+
 def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memory: bool = False) -> WrittenSource:
     """Read one source, convert its units and write ``ingest/<source>.parquet``.
 
@@ -149,9 +156,13 @@ def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memor
         conversions, warnings = _conversions(spec, source, raw.units, where)
         start = _utc(spec.start or raw.start, zone)
         _describe(meta, conversions, start, declared=raw.units, resampled=raw.resampled)
-        columns = {TIME_COLUMN: raw.time,
-                   **{c.name: raw.columns[c.column] * c.scale + c.offset for c in conversions}}
-        write_table(target, columns, meta)
+        # arrays of the stage's own, handed to the store as they are (write_table would copy them):
+        # the time base may be a view of the reader's memory, the channels are made here
+        columns = {TIME_COLUMN: np.require(raw.time, np.float64, ["C", "O"]),
+                   **{c.name: _converted(raw.columns[c.column], c.scale, c.offset) for c in conversions}}
+        for values in columns.values():
+            values.flags.writeable = False
+        write_arrays(target, columns, meta)
         dtypes = raw.dtypes
         warnings += [f"{source}: {c} was logged at {r['rate_hz']:.4g} Hz in group {r['group']} and is interpolated "
                      "onto the source's time base" for c, r in raw.resampled.items()]
