@@ -363,7 +363,6 @@ def test_a_unit_conversion_leaves_dask_unimported_and_importable():
     assert done.stdout.split() == ["True"], done.stderr
 
 
-
 @pytest.mark.parametrize("fmt", ["csv", "parquet", "tdms", "mdf4"])
 def test_an_ingested_source_is_handed_on_exactly_as_its_file_reads(tmp_path, fmt):
     """Ingest hands its tables to sync from memory (a binary source's arrays as the stage made them,
@@ -387,6 +386,7 @@ def test_an_ingested_source_is_handed_on_exactly_as_its_file_reads(tmp_path, fmt
                 assert not values.flags.writeable and values.flags.c_contiguous
     finally:
         tables.HELD.entries.clear()
+
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
 def test_a_run_imports_neither_pandas_nor_pyarrow_compute(tmp_path, fmt):
