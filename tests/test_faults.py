@@ -136,16 +136,22 @@ def collect(self, *args, **kwargs):
         _stuck()
     return _collect(self, *args, **kwargs)
 
-_read_table = pyarrow.parquet.read_table
+_open = pyarrow.parquet.ParquetFile.__init__
+_read = pyarrow.parquet.ParquetFile.read
 
-def read_table(source, *args, **kwargs):
-    if str(source).startswith(os.environ["FIELDTEST_RAW"]):
+def open_parquet(self, source, *args, **kwargs):
+    self.fieldtest_source = str(source)
+    _open(self, source, *args, **kwargs)
+
+def read(self, *args, **kwargs):  # the read of a Parquet source's columns
+    if self.fieldtest_source.startswith(os.environ["FIELDTEST_RAW"]):
         _stuck()
-    return _read_table(source, *args, **kwargs)
+    return _read(self, *args, **kwargs)
 
 polars.LazyFrame.sink_parquet = sink_parquet
 polars.LazyFrame.collect = collect
-pyarrow.parquet.read_table = read_table
+pyarrow.parquet.ParquetFile.__init__ = open_parquet
+pyarrow.parquet.ParquetFile.read = read
 """
 
 
