@@ -73,6 +73,12 @@ class Conversion:
     offset: float
     unit: str
 
+    def apply(self, raw: np.ndarray) -> np.ndarray:
+        """``raw × scale + offset`` as float64, in one new array (the same numbers as that expression)."""
+        out = np.multiply(raw, self.scale, dtype=np.float64)
+        out += self.offset
+        return out
+
 
 @dataclass
 class WrittenSource:
@@ -96,13 +102,6 @@ def _utc(start: dt.datetime | None, zone: dt.tzinfo) -> dt.datetime | None:
     if start.tzinfo is None:
         start = start.replace(tzinfo=zone)
     return start.astimezone(dt.UTC)
-
-
-def _converted(values: np.ndarray, scale: float, offset: float) -> np.ndarray:
-    """``values * scale + offset`` as float64, in one new array (the same numbers as the expression)."""
-    out = np.multiply(values, scale, dtype=np.float64)
-    out += offset
-    return out
 
 
 def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memory: bool = False) -> WrittenSource:
@@ -159,7 +158,7 @@ def write_source(ctx: RunContext, source: str, params: IngestParams, *, in_memor
         # arrays of the stage's own, handed to the store as they are (write_table would copy them):
         # the time base may be a view of the reader's memory, the channels are made here
         columns = {TIME_COLUMN: np.require(raw.time, np.float64, ["C", "O"]),
-                   **{c.name: _converted(raw.columns[c.column], c.scale, c.offset) for c in conversions}}
+                   **{c.name: c.apply(raw.columns[c.column]) for c in conversions}}
         for values in columns.values():
             values.flags.writeable = False
         write_arrays(target, columns, meta)
